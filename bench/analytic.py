@@ -81,7 +81,8 @@ def fmt_values(d):
 @click.option("--radii", default="6 10 16 24", help="[visibility] radius values")
 @click.option("--cases", default=",".join(CASES), help="comma-separated: " + ", ".join(CASES))
 @click.option("--workers", default=2, help="LocalCluster workers")
-def main(out, resolutions, radii, cases, workers):
+@click.option("--method", default="walk", type=click.Choice(["walk", "parallel"]), help="[visibility] method")
+def main(out, resolutions, radii, cases, workers, method):
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     resolutions = [int(x) for x in resolutions.split()]
@@ -97,7 +98,8 @@ def main(out, resolutions, radii, cases, workers):
         rows = []
         for res in resolutions:
             for radius in radii:
-                r = scenes.run_case(case, res, radius, out / key / f"res{res}-R{radius:g}", workers=workers)
+                r = scenes.run_case(case, res, radius, out / key / f"res{res}-R{radius:g}-{method}", workers=workers,
+                                    method=method)
                 rows.append(r)
                 worst = max(r.errors, key=r.errors.get)
                 label = "" if len(r.exact) == 1 else f" ({worst})"

@@ -10,7 +10,7 @@ Keys (all documented in README.md, section "Configuration"):
 ``[materials.NAME]``   ``reflectance = [r, g, b]`` in [0, 1), ``exitance = [r, g, b]`` >= 0 W/m^2
 ``[scene]``            ``background = [r, g, b]`` exitance seen by lines that leave the grid
 ``[voxelization]``     ``resolution`` (voxels along the longest side of the scene bounds)
-``[visibility]``       ``radius`` (R), ``shard_voxels``, ``chunk_voxels``
+``[visibility]``       ``radius`` (R), ``method``, ``shard_voxels``, ``chunk_voxels``, ``pairs_per_shard``, ``chunk_entries``
 ``[propagation]``      ``method``, ``max_iterations``, ``tolerance``, ``normalize_weights``, ``extrapolate``
 ``[[cameras]]``        ``name``, ``position``, ``look_at``, ``up``, ``fov``, ``width``, ``height``
 ``[cluster]``          ``workers``, ``scheduler``
@@ -67,9 +67,23 @@ class VoxelizationSpec:
 
 @dataclass(frozen=True)
 class VisibilitySpec:
+    """How I(x, v) is computed and stored.
+
+    method : "walk" (the paper's octree line walk, one line per voxel and
+        direction; rows of one voxel) or "parallel" (families of parallel
+        lines, one O(N) pass per direction pair; streams of one direction).
+    shard_voxels, chunk_voxels : walk only, voxels per dask task / per zarr chunk.
+    pairs_per_shard : parallel only, direction pairs per dask task; 0 picks
+        about 16 M entries (64 MB before compression) per task.
+    chunk_entries : parallel only, int32 entries per zarr chunk.
+    """
+
     radius: float = 20.0
+    method: str = "walk"
     shard_voxels: int = 4096
     chunk_voxels: int = 1024
+    pairs_per_shard: int = 0
+    chunk_entries: int = 1 << 22
 
 
 @dataclass(frozen=True)
@@ -257,21 +271,29 @@ def parse_config(raw: dict, source: Path) -> JobConfig:
     r = _Reader(source, "[visibility]", raw.get("visibility", {}))
     vis = VisibilitySpec(
         radius=r.number("radius", VisibilitySpec.radius, lo=1.0, hi=200.0),
+        method=r.string("method", VisibilitySpec.method, choices=("walk", "parallel")),
         shard_voxels=r.number("shard_voxels", VisibilitySpec.shard_voxels, integer=True, lo=1),
         chunk_voxels=r.number("chunk_voxels", VisibilitySpec.chunk_voxels, integer=True, lo=1),
+        pairs_per_shard=r.number("pairs_per_shard", VisibilitySpec.pairs_per_shard, integer=True, lo=0),
+        chunk_entries=r.number("chunk_entries", VisibilitySpec.chunk_entries, integer=True, lo=1024),
     )
     if vis.shard_voxels % vis.chunk_voxels:
         r.fail("shard_voxels", f"must be a multiple of chunk_voxels ({vis.chunk_voxels}), got {vis.shard_voxels}")
     r.done()
 
     r = _Reader(source, "[propagation]", raw.get("propagation", {}))
+    # Gauss-Seidel updates a voxel once all its directions are gathered: that
+    # needs the walk's rows; the parallel store holds one direction at a time.
+    method_default = "jacobi" if vis.method == "parallel" else PropagationSpec.method
     prop = PropagationSpec(
-        method=r.string("method", PropagationSpec.method, choices=("jacobi", "gauss-seidel")),
+        method=r.string("method", method_default, choices=("jacobi", "gauss-seidel")),
         max_iterations=r.number("max_iterations", PropagationSpec.max_iterations, integer=True, lo=1),
         tolerance=r.number("tolerance", PropagationSpec.tolerance, lo=0.0, lo_open=True),
         normalize_weights=r.boolean("normalize_weights", PropagationSpec.normalize_weights),
         extrapolate=r.boolean("extrapolate", PropagationSpec.extrapolate),
     )
+    if prop.method == "gauss-seidel" and vis.method == "parallel":
+        r.fail("method", '"gauss-seidel" needs [visibility] method = "walk" (rows of one voxel); use "jacobi"')
     r.done()
 
     cams_raw = raw.get("cameras", [])
@@ -334,7 +356,10 @@ def dump_config(config: JobConfig) -> str:
     out += ["[scene]", f"background = {vec(config.scene.background)}", ""]
     out += ["[voxelization]", f"resolution = {config.voxelization.resolution}", ""]
     v = config.visibility
-    out += ["[visibility]", f"radius = {v.radius!r}", f"shard_voxels = {v.shard_voxels}", f"chunk_voxels = {v.chunk_voxels}", ""]
+    out += [
+        "[visibility]", f"radius = {v.radius!r}", f'method = "{v.method}"', f"shard_voxels = {v.shard_voxels}",
+        f"chunk_voxels = {v.chunk_voxels}", f"pairs_per_shard = {v.pairs_per_shard}", f"chunk_entries = {v.chunk_entries}", "",
+    ]
     p = config.propagation
     out += [
         "[propagation]",

@@ -39,6 +39,10 @@ ARRAYS = {
         _spec("directions/offset", "int32", ("D", "3"), "voxel", "the voxels v of the discrete sphere Sigma_R"),
         _spec("directions/solid_angle", "float64", ("D",), "sr/pi", "A(v): solid angle of the faces F(v), over pi"),
         _spec("visibility/hits", "int32", ("N", "W"), "index", "I(x, v) over x's front directions; -1 background, -2 padding"),
+        _spec("visibility/pairs", "int32", ("P", "2"), "index", "direction pairs (v, -v) of the parallel store, sphere indices"),
+        _spec("visibility/lines", "int32", ("S", "E"), "index",
+              "parallel store: per shard of pairs, the I(x, v) stream of each direction over its front voxels; -1 background"),
+        _spec("visibility/line_counts", "int64", ("P", "2"), "1", "entries of the v and -v streams of each pair"),
         _spec("radiosity/B", "float32", ("N", "3"), "W/m^2", "RGB radiosity of each voxel"),
     )
 }
@@ -56,6 +60,16 @@ def visibility_codec():
     each chunk once; the propagation reads it every sweep.
     """
     return BloscCodec(cname="zstd", clevel=5, shuffle=BloscShuffle.shuffle, typesize=4)
+
+
+def lines_codec():
+    """Codec of ``visibility/lines`` (the parallel store), chosen by ``bench/codecs.py``.
+
+    Blosc lz4 with byte shuffle: the propagation decodes the whole store
+    every sweep, and at the paper's scale (18 GB of int32) decoding is a
+    large part of a sweep; lz4 decodes several times faster than zstd.
+    """
+    return BloscCodec(cname="lz4", clevel=5, shuffle=BloscShuffle.shuffle, typesize=4)
 
 
 def small_codec():

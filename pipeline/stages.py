@@ -44,7 +44,13 @@ from workers.voxelize import voxelize
 
 # Bump when the line walk or its own-surface rule changes: stores traced by
 # an older walk must not be reused.
-VISIBILITY_VERSION = "walk-3"
+VISIBILITY_VERSION = "walk-4"
+# The same for the parallel-lines pass (workers/parallel_lines.py).
+PARALLEL_VERSION = "parallel-2"
+# Parallel method, pairs_per_shard = 0: about this many entries per task
+# (64 MB of int32 before compression), so a task's output fits in memory
+# next to the scene while a shard still takes seconds, not minutes.
+SHARD_ENTRIES = 1 << 24
 # Voxels whose samples' normals stray more than 18 degrees from the voxel's
 # own lie on a crease (see workers.lines.first_hit).
 CREASE_COS = 0.95
@@ -193,6 +199,14 @@ def emission_weights(normal, covered, share, crease, material, mesh_area, h):
 
 @dataclass(frozen=True)
 class Visibility:
+    """What the propagation needs to read the visibility store.
+
+    method : "walk" (``visibility/hits``, rows of width ``width``) or
+    "parallel" (``visibility/lines``, one row per shard of direction pairs:
+    ``pairs`` (P, 2) sphere indices, ``counts`` (P, 2) entries per stream,
+    ``pairs_per_shard``).
+    """
+
     key: str
     width: int
     offsets: np.ndarray
@@ -200,11 +214,16 @@ class Visibility:
     reused: bool
     shards_total: int
     shards_computed: int
+    method: str = "walk"
+    pairs: np.ndarray | None = None
+    counts: np.ndarray | None = None
+    pairs_per_shard: int = 0
 
 
-def visibility_key(vox: Voxels, radius: float) -> str:
-    """Content hash of everything the visibility store depends on: geometry, voxelization, R."""
-    return _digest(VISIBILITY_VERSION, vox.ijk, vox.nq, vox.crease, tuple(vox.grid.dims), float(radius))
+def visibility_key(vox: Voxels, radius: float, method: str = "walk") -> str:
+    """Content hash of everything the visibility store depends on: geometry, voxelization, R, method."""
+    version = VISIBILITY_VERSION if method == "walk" else PARALLEL_VERSION
+    return _digest(version, vox.ijk, vox.nq, vox.crease, tuple(vox.grid.dims), float(radius))
 
 
 def shard_ranges(n, shard_voxels):
@@ -214,6 +233,8 @@ def shard_ranges(n, shard_voxels):
 def visibility_stage(config: JobConfig, job: JobDir, vox: Voxels, client, verbose=True) -> Visibility:
     """Trace I(x, v) for all voxels, one dask task per shard, into ``visibility/hits``."""
     spec = config.visibility
+    if spec.method == "parallel":
+        return parallel_visibility_stage(config, job, vox, client, verbose)
     offsets, solid = discrete_sphere(spec.radius)
     key = visibility_key(vox, spec.radius)
     counts = front_counts(vox.nq, offsets)
@@ -231,6 +252,9 @@ def visibility_stage(config: JobConfig, job: JobDir, vox: Voxels, client, verbos
     if not matches:
         drop_other_visibility_markers(job, key)
         remove_path(job.shard_marker_dir(key))
+        for name in ("visibility/lines", "visibility/line_counts", "visibility/pairs"):
+            if name in group:
+                del group[name]
         write_array(group, "directions/offset", offsets)
         write_array(group, "directions/solid_angle", solid)
         create_visibility(
@@ -327,6 +351,167 @@ def visibility_task(store_path, marker_dir, key, shard, start, stop, width, thre
     return info
 
 
+def pairs_per_shard(spec, n, n_pairs):
+    """Direction pairs per task: the config's, or about SHARD_ENTRIES entries (a pair has <= N)."""
+    if spec.pairs_per_shard:
+        return max(1, min(spec.pairs_per_shard, n_pairs))
+    return max(1, min(n_pairs, SHARD_ENTRIES // max(n, 1)))
+
+
+def parallel_visibility_stage(config: JobConfig, job: JobDir, vox: Voxels, client, verbose=True) -> Visibility:
+    """I(x, v) by families of parallel lines: one dask task per shard of direction pairs.
+
+    Each task links the voxels of every line of its pairs' directions (all N
+    voxels: a line crosses the whole scene) and writes row ``shard`` of
+    ``visibility/lines`` and its pairs' rows of ``visibility/line_counts``.
+    """
+    from pipeline.stores import create_lines
+    from workers.parallel_lines import direction_pairs
+
+    spec = config.visibility
+    offsets, solid = discrete_sphere(spec.radius)
+    pairs = direction_pairs(offsets)
+    key = visibility_key(vox, spec.radius, "parallel")
+    pps = pairs_per_shard(spec, vox.n, len(pairs))
+    n_shards = math.ceil(len(pairs) / pps) if len(pairs) else 0
+    width = pps * max(vox.n, 1)  # a pair has at most one entry per voxel
+    group = job.open_store()
+    existing = group.get("visibility/lines")
+    matches = (
+        existing is not None
+        and existing.attrs.get("key") == key
+        and existing.shape == (n_shards, width)
+        and existing.attrs.get("pairs_per_shard") == pps
+        and existing.chunks[1] == min(spec.chunk_entries, width)
+    )
+    if not matches:
+        drop_other_visibility_markers(job, key)
+        remove_path(job.shard_marker_dir(key))
+        for name in ("visibility/hits", "visibility/lines", "visibility/line_counts", "visibility/pairs"):
+            if name in group:
+                del group[name]
+        write_array(group, "directions/offset", offsets)
+        write_array(group, "directions/solid_angle", solid)
+        write_array(group, "visibility/pairs", pairs)
+        create_lines(
+            group, n_shards, width, pps, len(pairs), spec.chunk_entries, key,
+            {"radius": spec.radius, "directions": int(len(offsets)), "version": PARALLEL_VERSION},
+        )
+    done = shards_done(job, key) if matches else set()
+    todo = [s for s in range(n_shards) if s not in done]
+
+    def result(computed):
+        counts = np.asarray(job.open_store()["visibility/line_counts"][...], np.int64)
+        return Visibility(key, width, offsets, solid, computed == 0, n_shards, computed, "parallel", pairs, counts, pps)
+
+    if not todo:
+        say(f"visibility   reusing store {key}: geometry, voxelization and R unchanged ({n_shards} shards)", verbose)
+        return result(0)
+    if done:
+        say(f"visibility   resuming: {len(done)}/{n_shards} shards already done, {len(todo)} to trace", verbose)
+    say(
+        f"visibility   parallel lines: N={vox.n} voxels, |Sigma_R|={len(offsets)} (R={spec.radius}), "
+        f"{len(pairs)} direction pairs, {n_shards} shards of {pps} pairs on {len(client.scheduler_info()['workers'])} workers",
+        verbose,
+    )
+    store = str(job.store_path)
+    markers = str(job.shard_marker_dir(key))
+    bar = Progress("visibility", n_shards, " shards", enabled=verbose)
+    bar.done = len(done)
+    job.set_status(stage="visibility", shards_done=len(done), shards_total=n_shards)
+    from distributed import as_completed
+
+    futures = [
+        client.submit(lines_task, store, markers, key, s, s * pps, min(len(pairs), (s + 1) * pps), pure=False,
+                      key=f"lines-{key[:8]}-{s}")
+        for s in todo
+    ]
+    n_done = len(done)
+    for fut in as_completed(futures):
+        fut.result()
+        n_done += 1
+        bar.update(1)
+        job.set_status(shards_done=n_done)
+    return result(len(todo))
+
+
+def _lines_inputs(store_path, key):
+    cached = _TASK_INPUTS.get("lines")
+    if cached and cached[0] == (store_path, key):
+        return cached[1]
+    import zarr
+
+    from workers.parallel_lines import axis_layouts, neighbour_lists
+
+    children, depth, dims, ijk, nq, crease, offsets = _task_inputs(store_path, key)
+    group = zarr.open_group(store_path, mode="r")
+    pairs = np.asarray(group["visibility/pairs"][...])
+    inputs = (neighbour_lists(children, depth, dims, ijk, nq), dims, ijk, nq, crease, offsets, pairs, axis_layouts(ijk, dims))
+    _TASK_INPUTS["lines"] = ((store_path, key), inputs)
+    return inputs
+
+
+def lines_task(store_path, marker_dir, key, shard, p0, p1, threads=None):
+    """Dask task: the parallel-lines pass over pairs ``p0 .. p1-1``; chunks, then the marker."""
+    import zarr
+    from pathlib import Path
+
+    from pipeline.stores import atomic_write_json
+    from workers.parallel_lines import pair_counts, stream_starts, trace_pairs
+
+    threads = jit.set_threads(_worker_threads() if threads is None else threads)
+    t0 = time.perf_counter()
+    neighbours, dims, ijk, nq, crease, offsets, pairs, layout = _lines_inputs(store_path, key)
+    counts = pair_counts(nq, offsets, pairs, p0, p1)
+    starts, total = stream_starts(counts)
+    entries = trace_pairs(*neighbours, dims, ijk, nq, crease, offsets, pairs, p0, p1, *layout, starts, total, threads)
+    t1 = time.perf_counter()
+    lines = zarr.open_array(store_path, path="visibility/lines", mode="r+")
+    if lines.attrs.get("key") != key:
+        raise RuntimeError(f"{store_path}: visibility store was replaced while shard {shard} ran")
+    lines[shard, :total] = entries
+    count_arr = zarr.open_array(store_path, path="visibility/line_counts", mode="r+")
+    count_arr[p0:p1] = counts
+    chunk = lines.chunks[1]
+    root = Path(store_path) / "visibility"
+    _fsync_files(
+        [root / "lines" / "c" / str(shard) / str(k) for k in range(-(-total // chunk))]
+        + [root / "line_counts" / "c" / str(p0 // count_arr.chunks[0]) / "0"]
+    )
+    info = {"shard": shard, "pairs": p1 - p0, "entries": total, "seconds": time.perf_counter() - t0,
+            "trace_seconds": t1 - t0}
+    atomic_write_json(Path(marker_dir) / f"shard-{shard:06d}.done", info)
+    return info
+
+
+def _worker_threads():
+    try:
+        from distributed import get_worker
+
+        return get_worker().state.nthreads
+    except (ImportError, ValueError):
+        return os.cpu_count()
+
+
+def _fsync_files(paths):
+    # see _fsync_chunks: flush chunk files (and their folders) before a marker vouches for them
+    dirs = set()
+    for path in paths:
+        if path.exists():
+            fd = os.open(path, os.O_RDONLY)
+            try:
+                os.fsync(fd)
+            finally:
+                os.close(fd)
+            dirs.add(path.parent)
+    for d in dirs:
+        fd = os.open(d, os.O_RDONLY)
+        try:
+            os.fsync(fd)
+        finally:
+            os.close(fd)
+
+
 def _fsync_chunks(store_path, arr, start, stop):
     # zarr's local store renames each chunk into place but does not fsync it:
     # flush the shard's chunk files before its marker vouches for them, so a
@@ -376,7 +561,7 @@ def propagation_key(vox: Voxels, vis: Visibility, config: JobConfig) -> str:
 
 
 def propagation_stage(config: JobConfig, job: JobDir, vox: Voxels, vis: Visibility, verbose=True) -> Radiosity:
-    """Iterate B = E + rho * sum w B(I) streaming ``visibility/hits`` chunk by chunk, in write order."""
+    """Iterate B = E + rho * sum w B(I), streaming the visibility store in write order every sweep."""
     p = config.propagation
     n = vox.n
     emit = vox.exitance[vox.material] * vox.emission_weight[:, None] if n else np.zeros((0, 3))
@@ -396,72 +581,58 @@ def propagation_stage(config: JobConfig, job: JobDir, vox: Voxels, vis: Visibili
         say(f"propagate    resuming from the checkpoint of sweep {it0}", verbose)
     else:
         it0, b, delta_prev, history = 0, emit.copy(), None, []
-    hits = job.open_store()["visibility/hits"]
-    chunk = hits.chunks[0]
-    n_chunks = math.ceil(n / chunk) if n else 0
+    if vis.method == "parallel":
+        sweep, what = _lines_sweep(job, vox, vis, wdir, scale, emit, rho, background)
+    else:
+        sweep, what = _rows_sweep(job, vox, vis, p.method, wdir, scale, emit, rho, background)
     say(
-        f"propagate    {p.method}, {n_chunks} chunks of {chunk} rows per sweep, contraction <= {q:.4f}, "
+        f"propagate    {p.method}, {what} per sweep, contraction <= {q:.4f}, "
         f"stop when the error bound < {p.tolerance:g}" + (", extrapolating" if p.extrapolate else ""),
         verbose,
     )
     job.set_status(stage="propagate")
 
-    def read(c):
-        return c, np.asarray(hits[c * chunk : min(n, (c + 1) * chunk)])
-
     converged = bool(history and history[-1]["bound"] < p.tolerance)
     it = it0
-    with concurrent.futures.ThreadPoolExecutor(max_workers=1) as pool:
-        while it < p.max_iterations and not converged:
-            t0 = time.perf_counter()
-            b_old = b.copy()
-            b_new = b if p.method == "gauss-seidel" else np.empty_like(b)
-            # decompress chunk c+1 while the kernel gathers over chunk c (kernels release the GIL)
-            pending = pool.submit(read, 0) if n_chunks else None
-            for c in range(n_chunks):
-                _, rows = pending.result()
-                if c + 1 < n_chunks:
-                    pending = pool.submit(read, c + 1)
-                if p.method == "gauss-seidel":
-                    gauss_seidel_rows(rows, c * chunk, vox.nq, vis.offsets, wdir, scale, emit, rho, background, b)
-                else:
-                    jacobi_rows(rows, c * chunk, vox.nq, vis.offsets, wdir, scale, emit, rho, background, b, b_new)
-            b = b_new
-            it += 1
-            delta = b - b_old
-            top = float(np.abs(b).max()) if n else 0.0
-            rel = float(np.abs(delta).max()) / top if top > 0 else 0.0
-            # ||B* - B_i|| <= q/(1-q) ||B_i - B_{i-1}|| for a q-contraction: for
-            # rho near 1 the last change alone underestimates the remaining
-            # error by 1/(1-rho), so the stopping rule is on a bound, not on it.
-            bound = rel * q / (1.0 - q) if q < 1.0 else float("inf")
-            lo = hi = used = None
-            ratios = ratio_bounds(delta_prev, delta, 1e-13 * top) if delta_prev is not None else None
-            if ratios is not None:
-                lo, hi = ratios
-                used = lo if p.extrapolate and 0.0 < lo < 1.0 else 0.0
-                if top > 0:
-                    bound = min(bound, remaining_error(delta, used, hi) / top)
-                if used:
-                    b = extrapolate(b, delta, used)
-            # after a jump the next change is no longer G times this one: skip a sweep
-            delta_prev = None if used else delta
-            history.append(
-                {"iteration": it, "change": rel, "bound": bound, "ratio_lo": lo, "ratio_hi": hi,
-                 "extrapolated": bool(used), "monotone": bool(n == 0 or delta.min() >= -1e-13 * top),
-                 "seconds": time.perf_counter() - t0}
-            )
-            state = {"b": b} if delta_prev is None else {"b": b, "delta_prev": delta_prev}
-            save_checkpoint(job, key, it, state, history)
-            job.set_status(stage="propagate", iteration=it, residual=rel, error_bound=bound)
-            say(
-                f"propagate    sweep {it:4d}  residual {rel:.3e}  error bound {bound:.3e}"
-                + (f"  ratios [{lo:.4f}, {hi:.4f}]" if lo is not None else "")
-                + ("  extrapolated" if used else "")
-                + f"  {history[-1]['seconds']:.2f}s",
-                verbose,
-            )
-            converged = bound < p.tolerance
+    while it < p.max_iterations and not converged:
+        t0 = time.perf_counter()
+        b_old = b.copy()
+        b = sweep(b)
+        it += 1
+        delta = b - b_old
+        top = float(np.abs(b).max()) if n else 0.0
+        rel = float(np.abs(delta).max()) / top if top > 0 else 0.0
+        # ||B* - B_i|| <= q/(1-q) ||B_i - B_{i-1}|| for a q-contraction: for
+        # rho near 1 the last change alone underestimates the remaining
+        # error by 1/(1-rho), so the stopping rule is on a bound, not on it.
+        bound = rel * q / (1.0 - q) if q < 1.0 else float("inf")
+        lo = hi = used = None
+        ratios = ratio_bounds(delta_prev, delta, 1e-13 * top) if delta_prev is not None else None
+        if ratios is not None:
+            lo, hi = ratios
+            used = lo if p.extrapolate and 0.0 < lo < 1.0 else 0.0
+            if top > 0:
+                bound = min(bound, remaining_error(delta, used, hi) / top)
+            if used:
+                b = extrapolate(b, delta, used)
+        # after a jump the next change is no longer G times this one: skip a sweep
+        delta_prev = None if used else delta
+        history.append(
+            {"iteration": it, "change": rel, "bound": bound, "ratio_lo": lo, "ratio_hi": hi,
+             "extrapolated": bool(used), "monotone": bool(n == 0 or delta.min() >= -1e-13 * top),
+             "seconds": time.perf_counter() - t0}
+        )
+        state = {"b": b} if delta_prev is None else {"b": b, "delta_prev": delta_prev}
+        save_checkpoint(job, key, it, state, history)
+        job.set_status(stage="propagate", iteration=it, residual=rel, error_bound=bound)
+        say(
+            f"propagate    sweep {it:4d}  residual {rel:.3e}  error bound {bound:.3e}"
+            + (f"  ratios [{lo:.4f}, {hi:.4f}]" if lo is not None else "")
+            + ("  extrapolated" if used else "")
+            + f"  {history[-1]['seconds']:.2f}s",
+            verbose,
+        )
+        converged = bound < p.tolerance
 
     group = job.open_store()
     arr = write_array(group, "radiosity/B", b.astype(np.float32))
@@ -471,6 +642,101 @@ def propagation_stage(config: JobConfig, job: JobDir, vox: Voxels, vis: Visibili
     if not converged:
         say(f"propagate    stopped at max_iterations={p.max_iterations} with error bound {history[-1]['bound']:.3e}", verbose)
     return Radiosity(b, it, history, it0)
+
+
+def _prefetched(read, count):
+    # decompress item c+1 in a thread while the kernel gathers over item c (kernels release the GIL)
+    if not count:
+        return
+    with concurrent.futures.ThreadPoolExecutor(max_workers=1) as pool:
+        pending = pool.submit(read, 0)
+        for c in range(count):
+            item = pending.result()
+            if c + 1 < count:
+                pending = pool.submit(read, c + 1)
+            yield c, item
+
+
+def _rows_sweep(job, vox, vis, method, wdir, scale, emit, rho, background):
+    """One sweep over the walk's rows, chunk by chunk in write order: ``sweep(b) -> b``."""
+    n = vox.n
+    hits = job.open_store()["visibility/hits"]
+    chunk = hits.chunks[0]
+    n_chunks = math.ceil(n / chunk) if n else 0
+
+    def read(c):
+        return np.asarray(hits[c * chunk : min(n, (c + 1) * chunk)])
+
+    def sweep(b):
+        b_new = b if method == "gauss-seidel" else np.empty_like(b)
+        for c, rows in _prefetched(read, n_chunks):
+            if method == "gauss-seidel":
+                gauss_seidel_rows(rows, c * chunk, vox.nq, vis.offsets, wdir, scale, emit, rho, background, b)
+            else:
+                jacobi_rows(rows, c * chunk, vox.nq, vis.offsets, wdir, scale, emit, rho, background, b, b_new)
+        return b_new
+
+    return sweep, f"{n_chunks} chunks of {chunk} rows"
+
+
+def _blosc_for(arr):
+    # numcodecs' Blosc matching a zarr array's only codec, or None if the
+    # array is stored any other way (then reads go through zarr)
+    from numcodecs import Blosc
+    from zarr.codecs import BloscCodec
+
+    import sys
+
+    codecs = [c for c in arr.metadata.codecs if not type(c).__name__.startswith("Bytes")]
+    if sys.byteorder != "little" or len(codecs) != 1 or not isinstance(codecs[0], BloscCodec):
+        return None
+    return Blosc()  # Blosc frames carry their own codec, level and shuffle
+
+
+def _lines_sweep(job, vox, vis, wdir, scale, emit, rho, background):
+    """One Jacobi sweep over the parallel store, shard by shard in write order: ``sweep(b) -> b_new``."""
+    from workers.parallel_lines import stream_starts
+    from workers.propagate import finish_jacobi, gather_pairs
+
+    lines = job.open_store()["visibility/lines"]
+    pps = vis.pairs_per_shard
+    n_pairs = len(vis.pairs)
+    shards = [(s * pps, min(n_pairs, (s + 1) * pps)) for s in range(vis.shards_total)]
+    layout = [stream_starts(vis.counts[p0:p1]) for p0, p1 in shards]
+    threads = jit.set_threads(os.cpu_count())
+
+    chunk = lines.chunks[1]
+    folder = job.store_path / "visibility" / "lines" / "c"
+    codec = _blosc_for(lines)
+    decoders = concurrent.futures.ThreadPoolExecutor(max_workers=threads)
+
+    def read(s):
+        total = layout[s][1]
+        if codec is None or not folder.is_dir():
+            return np.asarray(lines[s, :total])
+        # Decode the chunk files straight with Blosc, several at once (it
+        # releases the GIL): zarr's own read of a row costs about twice the
+        # decode, and the sweep decodes the whole store every time.
+        out = np.empty(total, np.int32)
+
+        def one(k):
+            raw = (folder / str(s) / str(k)).read_bytes()
+            n_k = min(chunk, total - k * chunk)
+            out[k * chunk : k * chunk + n_k] = np.frombuffer(codec.decode(raw), np.int32)[:n_k]
+
+        list(decoders.map(one, range(-(-total // chunk))))
+        return out
+
+    def sweep(b):
+        acc = np.zeros((threads, vox.n, 3))
+        for s, entries in _prefetched(read, len(shards)):
+            p0, p1 = shards[s]
+            gather_pairs(entries, vis.pairs, p0, p1, layout[s][0], vox.nq, vis.offsets, wdir, b, background, acc)
+        b_new = np.empty_like(b)
+        finish_jacobi(acc, emit, rho, scale, b_new)
+        return b_new
+
+    return sweep, f"{len(shards)} shards of {pps} direction pairs"
 
 
 # ----------------------------------------------------------------------------

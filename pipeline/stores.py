@@ -191,6 +191,34 @@ def create_visibility(group, rows, width, chunk_voxels, key, attrs):
     )
 
 
+def create_lines(group, shards, width, pairs_per_shard, n_pairs, chunk_entries, key, attrs):
+    """Create the parallel store: ``visibility/lines`` (S, E) int32 and ``visibility/line_counts`` (P, 2).
+
+    Row ``s`` of ``lines`` holds shard s's entries (a prefix: its length is
+    the sum of its pairs' counts); chunks past it are never written and take
+    no disk.  Each shard writes its own chunks of both arrays.
+    """
+    from pipeline.schema import lines_codec
+
+    spec = ARRAYS["visibility/lines"]
+    common = {"key": key, "pairs_per_shard": pairs_per_shard, **attrs}
+    counts = group.create_array(
+        "visibility/line_counts", shape=(n_pairs, 2), dtype="int64", chunks=(pairs_per_shard, 2), fill_value=-1,
+        overwrite=True, attributes={"dims": ["P", "2"], **common},
+    )
+    lines = group.create_array(
+        spec.name,
+        shape=(shards, width),
+        dtype=spec.dtype,
+        chunks=(1, min(chunk_entries, max(width, 1))),
+        compressors=lines_codec(),
+        fill_value=0,
+        overwrite=True,
+        attributes={"dims": list(spec.dims), "units": spec.units, "doc": spec.doc, **common},
+    )
+    return lines, counts
+
+
 def read_array(group, name):
     return np.asarray(group[name][...])
 
@@ -267,3 +295,37 @@ def load_checkpoint(job: JobDir, key: str, n: int):
     if any(v.shape != (n, 3) for v in state.values()) or "b" not in state:
         return None
     return int(meta["iteration"]), state, list(meta.get("history", []))
+
+
+def visibility_rows(group):
+    """I(x, v) as dense rows ``(N, W) int32`` from either visibility store (for small stores).
+
+    The walk's ``visibility/hits`` as it is; the parallel store decoded and
+    laid out the same way (row x: x's front directions in sphere order, -1
+    background, -2 padding), so tests and tools read both methods alike.
+    Memory is N x D: meant for test scenes, not for the paper's.
+    """
+    if "visibility/hits" in group:
+        return np.asarray(group["visibility/hits"][...])
+    nq = np.asarray(group["voxels/normal_int"][...], np.int64)
+    offsets = np.asarray(group["directions/offset"][...], np.int64)
+    pairs = np.asarray(group["visibility/pairs"][...])
+    counts = np.asarray(group["visibility/line_counts"][...], np.int64)
+    lines = group["visibility/lines"]
+    pps = int(lines.attrs["pairs_per_shard"])
+    dots = nq @ offsets.T  # (N, D)
+    front = dots > 0
+    col = np.cumsum(front, axis=1) - 1
+    rows = np.full((len(nq), max(int(front.sum(axis=1).max(initial=0)), 1)), -2, np.int32)
+    for s in range(lines.shape[0]):
+        p0, p1 = s * pps, min(len(pairs), (s + 1) * pps)
+        entries = np.asarray(lines[s, : int(counts[p0:p1].sum())], np.int64)
+        pos = 0
+        for j in range(p0, p1):
+            for k in range(2):
+                d = pairs[j, k]
+                xs = np.flatnonzero(dots[:, pairs[j, 0]] > 0) if k == 0 else np.flatnonzero(dots[:, pairs[j, 0]] < 0)
+                hits = entries[pos : pos + counts[j, k]]
+                pos += counts[j, k]
+                rows[xs, col[xs, d]] = hits
+    return rows

@@ -132,3 +132,108 @@ def propagate_dense(hits_rows, dirs_rows, normals, emit, rho, background, sweeps
                 acc /= wsum
             b[x] = emit[x] + rho[x] * acc
     return b
+
+
+def parallel_line_hits(occupied, ids, ijk, nq, crease, v):
+    """I(x, v) and I(x, -v) by the parallel-lines definition, straight from it.
+
+    For a direction ``v`` positive on its dominant axis A (lowest on ties;
+    B < C the other axes, s the signs of v, u = s * p, a = |v_A| >= b, c):
+    cell u lies on line (floor((b u_A - a u_B) / (a + b)), floor((c u_A - a u_C) / (a + c))),
+    and a line's cells are ordered by (u_A, u_B, u_C).  I(x, v) is the first
+    voxel after x on x's line that the own-surface rule does not skip (see
+    :func:`first_hit`); I(x, -v) the first before it.  Near-x rule: while
+    the line's cells after x stay within one cell (26-neighbourhood) of x or
+    of the last own-surface voxel passed, the first empty one behind x's
+    tangent plane (more than half a voxel behind unless x is a crease voxel)
+    looks for the 26-neighbour of x facing the line most squarely (as in
+    :func:`first_hit`) and returns it if there is one.
+
+    Returns two dicts ``{x: hit}`` over the voxels with ``v . n_x > 0`` and ``< 0``.
+    """
+    dims = occupied.shape
+    v = [int(c) for c in v]
+    mags = [abs(c) for c in v]
+    A = mags.index(max(mags))
+    assert v[A] > 0
+    B, C = [k for k in range(3) if k != A]
+    s = [1 if c >= 0 else -1 for c in v]
+    a, b, c = mags[A], mags[B], mags[C]
+
+    def key(p):
+        u = [s[k] * p[k] for k in range(3)]
+        return ((b * u[A] - a * u[B]) // (a + b), (c * u[A] - a * u[C]) // (a + c)), (u[A], u[B], u[C])
+
+    lines = {}
+    for y, p in enumerate(ijk.tolist()):
+        line, rank = key(p)
+        lines.setdefault(line, []).append((rank, y))
+    for members in lines.values():
+        members.sort()
+
+    def next_cell(p, forward):
+        # the next (previous) cell of p's line: one of its 26 neighbours
+        line, rank = key(p)
+        best = None
+        for d in product(range(-1, 2), repeat=3):
+            q = tuple(p[k] + d[k] for k in range(3))
+            ql, qr = key(q)
+            if ql == line and ((qr > rank) if forward else (qr < rank)):
+                if best is None or ((qr < best[0]) if forward else (qr > best[0])):
+                    best = (qr, q)
+        return best[1]
+
+    def own(x, y, w):
+        nx, ny = [int(t) for t in nq[x]], [int(t) for t in nq[y]]
+        height = sum((int(ijk[y][k]) - int(ijk[x][k])) * nx[k] for k in range(3))
+        leaving = sum(w[k] * ny[k] for k in range(3)) > 0
+        same = sum(nx[k] * ny[k] for k in range(3)) >= NORMAL_SCALE * NORMAL_SCALE // 2
+        return leaving and same and 2 * height < 3 * NORMAL_SCALE
+
+    def blocker(x, w):
+        p = tuple(int(t) for t in ijk[x])
+        best, best_dot = x, 0
+        for d in product(range(-1, 2), repeat=3):
+            y = tuple(p[k] + d[k] for k in range(3))
+            if not all(0 <= y[k] < dims[k] for k in range(3)) or not occupied[y] or ids[y] == x:
+                continue
+            dot = sum(w[k] * int(nq[ids[y]][k]) for k in range(3))
+            if dot < best_dot:
+                best, best_dot = int(ids[y]), dot
+        return best
+
+    def resolve(x, w, forward):
+        p = tuple(int(t) for t in ijk[x])
+        nx = [int(t) for t in nq[x]]
+        line, rank = key(p)
+        searched = False
+        q, last, anchor = p, rank, p
+        while True:
+            q = next_cell(q, forward)
+            if max(abs(q[k] - anchor[k]) for k in range(3)) > 1:
+                break
+            last = key(q)[1]
+            inside = all(0 <= q[k] < dims[k] for k in range(3))
+            if inside and occupied[q]:
+                if not own(x, int(ids[q]), w):
+                    return int(ids[q])
+                anchor = q
+            elif not searched and 2 * sum((q[k] - p[k]) * nx[k] for k in range(3)) < (0 if crease[x] else -NORMAL_SCALE):
+                searched = True
+                y = blocker(x, w)
+                if y != x:
+                    return y
+        later = [y for r, y in lines[line] if ((r > last) if forward else (r < last))]
+        for y in later if forward else later[::-1]:
+            if not own(x, y, w):
+                return y
+        return -1
+
+    plus, minus = {}, {}
+    for x in range(len(ijk)):
+        dot = sum(v[k] * int(nq[x][k]) for k in range(3))
+        if dot > 0:
+            plus[x] = resolve(x, v, True)
+        elif dot < 0:
+            minus[x] = resolve(x, [-t for t in v], False)
+    return plus, minus

@@ -42,6 +42,7 @@ import zarr
 
 import pipeline
 from pipeline.config import parse_config
+from pipeline.stores import visibility_rows
 
 RHO_RECEIVER = 0.5
 E_EMITTER = 1.0
@@ -241,15 +242,19 @@ class Case:
         return resolution * self.feature / self.extent
 
 
-def config(case: Case, resolution, radius, source: Path, *, workers=2, tolerance=1e-6):
-    """The :class:`JobConfig` of a case at one (resolution, R); no cameras."""
+def config(case: Case, resolution, radius, source: Path, *, workers=2, tolerance=1e-6, method="walk"):
+    """The :class:`JobConfig` of a case at one (resolution, R); no cameras.
+
+    method : the visibility method, "walk" (Gauss-Seidel sweeps) or "parallel" (Jacobi sweeps).
+    """
     raw = {
         "objects": [{"mesh": str(p), "material": m} for p, m in case.objects_at(resolution)],
         "materials": case.materials,
         "scene": {"background": [0.0, 0.0, 0.0]},
         "voxelization": {"resolution": int(resolution)},
-        "visibility": {"radius": float(radius), "shard_voxels": 4096, "chunk_voxels": 1024},
-        "propagation": {"method": "gauss-seidel", "max_iterations": 200, "tolerance": tolerance},
+        "visibility": {"radius": float(radius), "method": method, "shard_voxels": 4096, "chunk_voxels": 1024},
+        "propagation": {"method": "gauss-seidel" if method == "walk" else "jacobi", "max_iterations": 200,
+                        "tolerance": tolerance},
         "cluster": {"workers": workers},
     }
     return parse_config(raw, Path(source) / f"{case.name}.toml")
@@ -434,7 +439,7 @@ def repropagate(job, emit, rho, tolerance=1e-9):
     nq = g["voxels/normal_int"][...].astype(np.float64)
     offsets = g["directions/offset"][...].astype(np.float64)
     solid = g["directions/solid_angle"][...]
-    hits = g["visibility/hits"][...]
+    hits = visibility_rows(g)
     n = len(nq)
     u = offsets / np.linalg.norm(offsets, axis=1)[:, None]
     rows, cols, vals = [], [], []
@@ -506,7 +511,7 @@ def sphere_bands(directory, rho=0.5, bands=((0.5, 1.0), (-0.5, 0.0), (-1.0, 0.25
         rel = np.abs(s["b"][:, 0] / exact_per_voxel - 1)
         extra["pointwise max"] = float(rel.max())
         extra["pointwise rms"] = float(np.sqrt((w * rel**2).sum() / w.sum()))
-        extra["background hits"] = int((s["g"]["visibility/hits"][...] == -1).sum())
+        extra["background hits"] = int((visibility_rows(s["g"]) == -1).sum())
         if transport_only:
             # the same store solved with every voxel emitting its material's full E
             e_full = np.array([materials[n]["exitance"][0] for n in s["names"]])[s["material"]]
@@ -574,12 +579,12 @@ def emission_factors(job):
     return {n: 1.0 for n in names}
 
 
-def run_case(case: Case, resolution, radius, out: Path, *, workers=2) -> Result:
+def run_case(case: Case, resolution, radius, out: Path, *, workers=2, method="walk") -> Result:
     """Run the case through :func:`pipeline.run` into ``out`` and measure it."""
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
-    result = pipeline.run(config(case, resolution, radius, out, workers=workers), out / "job", verbose=False)
+    result = pipeline.run(config(case, resolution, radius, out, workers=workers, method=method), out / "job", verbose=False)
     seconds = time.perf_counter() - t0
     assert result.converged, f"{case.name}: propagation did not converge"
     measured, extra = case.measure(result.job_dir)

@@ -14,13 +14,15 @@ import zarr
 import pipeline
 from pipeline.config import load_config
 from pipeline.images import read_exr
+from pipeline.stores import visibility_rows
 
 ROOT = Path(__file__).resolve().parents[1]
 PARTS = ROOT / "configs" / "cornell_box" / "parts"
 pytestmark = pytest.mark.slow
 
 
-def cornell_config(tmp_path, name="job.toml", *, resolution=32, radius=8, shard=1024, chunk=256, red=(0.63, 0.065, 0.05), light=(53.407, 37.699, 12.566)):
+def cornell_config(tmp_path, name="job.toml", *, resolution=32, radius=8, shard=1024, chunk=256, red=(0.63, 0.065, 0.05),
+                   light=(53.407, 37.699, 12.566), method="walk", pairs=0):
     parts = {
         "floor": "white", "ceiling": "white", "back": "white", "left_red": "red",
         "right_green": "green", "short_block": "white", "tall_block": "white", "light": "light",
@@ -42,10 +44,13 @@ exitance = {list(light)}
 resolution = {resolution}
 [visibility]
 radius = {radius}
+method = "{method}"
 shard_voxels = {shard}
 chunk_voxels = {chunk}
+pairs_per_shard = {pairs}
+chunk_entries = 65536
 [propagation]
-method = "gauss-seidel"
+method = "{"gauss-seidel" if method == "walk" else "jacobi"}"
 max_iterations = 100
 tolerance = 1e-4
 [[cameras]]
@@ -103,8 +108,23 @@ def test_one_shard_equals_many_shards(tmp_path):
     assert np.array_equal(a["radiosity/B"][...], b["radiosity/B"][...])
 
 
-def test_kill_during_visibility_then_resume(tmp_path):
-    cfg = cornell_config(tmp_path, radius=16, shard=256)
+def test_parallel_one_shard_equals_many_shards(tmp_path):
+    one = pipeline.run(cornell_config(tmp_path, "one.toml", method="parallel", pairs=10_000), tmp_path / "one", verbose=False)
+    many = pipeline.run(cornell_config(tmp_path, "many.toml", method="parallel", pairs=7), tmp_path / "many", verbose=False)
+    a, b = store(one.job_dir), store(many.job_dir)
+    assert len(list((one.job_dir / "state" / "visibility").glob("*/*.done"))) == 1
+    assert len(list((many.job_dir / "state" / "visibility").glob("*/*.done"))) > 10
+    assert np.array_equal(visibility_rows(a), visibility_rows(b))
+    assert np.array_equal(a["radiosity/B"][...], b["radiosity/B"][...])
+    # the same scene by the walk: different lines, close radiosity
+    walk = pipeline.run(cornell_config(tmp_path, "walk.toml"), tmp_path / "walk", verbose=False)
+    bw, bp = store(walk.job_dir)["radiosity/B"][...], a["radiosity/B"][...]
+    assert np.abs(bp.mean(axis=0) / bw.mean(axis=0) - 1).max() < 0.02
+
+
+@pytest.mark.parametrize("method", ["walk", "parallel"])
+def test_kill_during_visibility_then_resume(tmp_path, method):
+    cfg = cornell_config(tmp_path, radius=16, shard=256, method=method, pairs=24)
     job = tmp_path / "killed"
     proc = subprocess.Popen(
         [sys.executable, "-m", "pipeline.cli", "run", str(cfg), "--out", str(job), "--workers", "1", "--quiet"],
@@ -122,7 +142,7 @@ def test_kill_during_visibility_then_resume(tmp_path):
     proc.wait()
     time.sleep(1.0)  # let any orphan worker die (none should write after this)
     done_before = {p.name: p.read_bytes() for p in job.glob("state/visibility/*/*.done")}
-    total = int(np.ceil(store(job)["voxels/ijk"].shape[0] / 256))
+    total = int(np.ceil(store(job)["voxels/ijk"].shape[0] / 256)) if method == "walk" else store(job)["visibility/lines"].shape[0]
     assert 3 <= len(done_before) < total
     info = pipeline.status(job)
     assert info["stage"] == "visibility" and not info["running"]
@@ -134,20 +154,23 @@ def test_kill_during_visibility_then_resume(tmp_path):
         assert next(job.glob(f"state/visibility/*/{name}")).read_bytes() == content
 
     clean = pipeline.run(cfg, tmp_path / "clean", verbose=False)
-    assert np.array_equal(store(job)["visibility/hits"][...], store(clean.job_dir)["visibility/hits"][...])
+    assert np.array_equal(visibility_rows(store(job)), visibility_rows(store(clean.job_dir)))
     assert np.array_equal(store(job)["radiosity/B"][...], store(clean.job_dir)["radiosity/B"][...])
     assert pipeline.status(job)["finished"]
 
 
-def test_relight_reuses_visibility(tmp_path):
+@pytest.mark.parametrize("method", ["walk", "parallel"])
+def test_relight_reuses_visibility(tmp_path, method):
     job = tmp_path / "job"
-    first = pipeline.run(cornell_config(tmp_path), job, verbose=False)
-    chunks = [p for p in (job / "store.zarr" / "visibility" / "hits" / "c").rglob("*") if p.is_file()]
+    first = pipeline.run(cornell_config(tmp_path, method=method), job, verbose=False)
+    folder = "hits" if method == "walk" else "lines"
+    chunks = [p for p in (job / "store.zarr" / "visibility" / folder / "c").rglob("*") if p.is_file()]
     stamps = {p: p.stat().st_mtime_ns for p in chunks}
-    assert len(stamps) == first.voxels // 256 + (first.voxels % 256 > 0)
+    if method == "walk":
+        assert len(stamps) == first.voxels // 256 + (first.voxels % 256 > 0)
     b1 = store(job)["radiosity/B"][...]
 
-    blue = cornell_config(tmp_path, "relit.toml", red=(0.05, 0.065, 0.63), light=(106.8, 75.4, 25.1))
+    blue = cornell_config(tmp_path, "relit.toml", red=(0.05, 0.065, 0.63), light=(106.8, 75.4, 25.1), method=method)
     second = pipeline.run(blue, job, verbose=False)
     assert second.visibility_reused and second.shards_computed == 0
     assert all(p.stat().st_mtime_ns == t for p, t in stamps.items())
@@ -156,7 +179,7 @@ def test_relight_reuses_visibility(tmp_path):
     assert load_config(job / "config.toml").materials["red"].reflectance == (0.05, 0.065, 0.63)
 
     # any geometry change (here: the voxelization) traces again
-    finer = pipeline.run(cornell_config(tmp_path, "fine.toml", resolution=36), job, verbose=False)
+    finer = pipeline.run(cornell_config(tmp_path, "fine.toml", resolution=36, method=method), job, verbose=False)
     assert not finer.visibility_reused and finer.shards_computed > 0
 
 

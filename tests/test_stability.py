@@ -7,6 +7,7 @@ import zarr
 
 import pipeline
 from pipeline.config import parse_config
+from pipeline.stores import visibility_rows
 
 
 def box_mesh(path, lo=(0, 0, 0), hi=(1, 1, 1), inward=True):
@@ -23,13 +24,14 @@ def quad_mesh(path, corners):
     return str(path)
 
 
-def job(tmp_path, objects, materials, *, resolution=24, radius=8, name="job", **propagation):
+def job(tmp_path, objects, materials, *, resolution=24, radius=8, name="job", visibility="walk", **propagation):
     raw = {
         "objects": objects,
         "materials": materials,
         "voxelization": {"resolution": resolution},
-        "visibility": {"radius": radius, "shard_voxels": 4096, "chunk_voxels": 512},
-        "propagation": {"method": "gauss-seidel", "max_iterations": 400, "tolerance": 1e-4, **propagation},
+        "visibility": {"radius": radius, "method": visibility, "shard_voxels": 4096, "chunk_voxels": 512},
+        "propagation": {"method": "gauss-seidel" if visibility == "walk" else "jacobi", "max_iterations": 400,
+                        "tolerance": 1e-4, **propagation},
         "cluster": {"workers": 1},
     }
     config = parse_config(raw, tmp_path / f"{name}.toml")
@@ -62,6 +64,20 @@ def test_furnace_converges_to_e_over_one_minus_rho(furnace_dir, tmp_path, rho, m
     assert result.converged and result.iterations <= 40
 
 
+@pytest.mark.parametrize("rho", [0.9, 0.999])
+def test_parallel_lines_furnace(furnace_dir, tmp_path, rho):
+    # the same closed box with the parallel-lines visibility (Jacobi): no line leaks either
+    mats = {"wall": {"reflectance": [rho, rho / 2, rho], "exitance": [1.0, 2.0, 0.0]}}
+    result, g, history = job(tmp_path, [{"mesh": str(furnace_dir / "box.obj"), "material": "wall"}], mats,
+                             visibility="parallel")
+    assert (visibility_rows(g) != -1).all()
+    b = g["radiosity/B"][...].astype(np.float64)
+    exact = np.array([1.0, 2.0, 0.0]) / (1 - np.array([rho, rho / 2, rho]))
+    assert np.abs(b[:, :2] / exact[:2] - 1).max() < 5e-3
+    assert all(h["monotone"] for h in history)
+    assert result.converged and result.iterations <= 40
+
+
 def test_furnace_without_extrapolation_needs_many_sweeps_and_still_stops_honestly(furnace_dir, tmp_path):
     # plain Gauss-Seidel at rho = 0.9: the change of a sweep is 1/(1 - rho) = 10x smaller than the
     # remaining error; the stopping rule must bound the error, not the change
@@ -80,13 +96,14 @@ def test_furnace_without_extrapolation_needs_many_sweeps_and_still_stops_honestl
     assert result.iterations > 30  # measured: 35 plain sweeps
 
 
-def test_single_plane_does_not_light_itself(tmp_path):
+@pytest.mark.parametrize("visibility", ["walk", "parallel"])
+def test_single_plane_does_not_light_itself(tmp_path, visibility):
     # an emitting plane facing up under an open (black) sky: every line leaves to the sky,
     # none hits the plane itself, so B = E exactly (rho would amplify any self-hit)
     plane = quad_mesh(tmp_path / "plane.obj", [[0, 0, 0], [0, 0, 1], [1, 0.3, 1], [1, 0.3, 0]])  # tilted
     mats = {"glow": {"reflectance": [0.9, 0.9, 0.9], "exitance": [1.0, 1.0, 1.0]}}
-    _, g, _ = job(tmp_path, [{"mesh": plane, "material": "glow"}], mats, resolution=40, radius=12)
-    hits = g["visibility/hits"][...]
+    _, g, _ = job(tmp_path, [{"mesh": plane, "material": "glow"}], mats, resolution=40, radius=12, visibility=visibility)
+    hits = visibility_rows(g)
     assert ((hits == -1) | (hits == -2)).all()
     # B = E (times the covered share of a voxel at the plane's outline): no rho * B(self) term
     assert np.allclose(g["radiosity/B"][...], g["voxels/emission_weight"][...][:, None], rtol=1e-6)
@@ -174,18 +191,16 @@ def test_inconsistent_winding_is_repaired_with_a_warning(tmp_path):
     assert np.abs(b / 2.0 - 1).max() < 5e-3  # the furnace holds: every face faces inward again
 
 
-@pytest.mark.xfail(strict=True, reason="regression found at the end of the session: 0.45% of lines leak at the "
-                   "box edges that touch the floor (median B error 0.46%, was 3e-5 before the pixel-share "
-                   "emission work; weighting normals without the shares did not fix it)")
-def test_touching_boxes_in_a_closed_room(tmp_path):
+@pytest.mark.parametrize("visibility", ["walk", "parallel"])
+def test_touching_boxes_in_a_closed_room(tmp_path, visibility):
     # concave corners (box on floor, box against box): the furnace still holds, so no line leaks
     room = box_mesh(tmp_path / "room.obj", (0, 0, 0), (2, 1, 2))
     a = box_mesh(tmp_path / "a.obj", (0.3, 0, 0.3), (0.9, 0.5, 0.9), inward=False)
     b = box_mesh(tmp_path / "b.obj", (0.9, 0, 0.4), (1.4, 0.3, 0.8), inward=False)
     mats = {"wall": {"reflectance": [0.9, 0.9, 0.9], "exitance": [1.0, 1.0, 1.0]}}
     objects = [{"mesh": p, "material": "wall"} for p in (room, a, b)]
-    _, g, _ = job(tmp_path, objects, mats, resolution=40, radius=10)
-    hits = g["visibility/hits"][...]
+    _, g, _ = job(tmp_path, objects, mats, resolution=40, radius=10, visibility=visibility)
+    hits = visibility_rows(g)
     b_ = g["radiosity/B"][...].astype(np.float64)
     pos = g["voxels/position"][...]
     # the floor under a box shares its voxels with the box's bottom face (opposite normals):
@@ -194,10 +209,14 @@ def test_touching_boxes_in_a_closed_room(tmp_path):
         ((pos[:, 0] > 0.3) & (pos[:, 0] < 0.9) & (pos[:, 2] > 0.3) & (pos[:, 2] < 0.9))
         | ((pos[:, 0] > 0.9) & (pos[:, 0] < 1.4) & (pos[:, 2] > 0.4) & (pos[:, 2] < 0.8))
     )
-    assert (hits == -1).sum() < 5e-4 * (hits >= -1).sum()
-    # measured: 3e-5 typical, 0.56% at worst next to a contact seam (rho = 0.9 amplifies 10x)
-    assert np.abs(b_[~under] / 10.0 - 1).max() < 1e-2
-    assert np.median(np.abs(b_[~under] / 10.0 - 1)) < 1e-4
+    assert (hits == -1).sum() < 5e-4 * (hits >= -1).sum()  # measured 1.5e-4 (walk and parallel)
+    # The lines that escape start on hidden voxels under box b (floor and box bottom cancel,
+    # the tie goes to -y); the visible voxels that see those lose a little.  rho = 0.9
+    # amplifies 10x.  Measured, walk: median 2e-5, worst 0.56% next to a contact seam;
+    # parallel lines (which see more of the hidden seam voxels): median 1.3e-4, worst 2.3%.
+    worst, median = (1e-2, 1e-4) if visibility == "walk" else (3e-2, 3e-4)
+    assert np.abs(b_[~under] / 10.0 - 1).max() < worst
+    assert np.median(np.abs(b_[~under] / 10.0 - 1)) < median
 
 
 @pytest.mark.xfail(strict=True, reason="one voxel holds one surface element: the two sides of a wall thinner "

@@ -132,3 +132,68 @@ def gauss_seidel_rows(hits, row0, nq, offsets, wdir, scale, emit, rho, backgroun
 def direction_weights(offsets, solid_angle):
     """``A(v) / |v|`` ``(D,) float64``: the per-direction part of the weights."""
     return solid_angle / np.sqrt((offsets.astype(np.float64) ** 2).sum(axis=1))
+
+
+@kernel(parallel=True)
+def gather_pairs(entries, pairs, p0, p1, starts, nq, offsets, wdir, b, background, acc):
+    """Add one shard of direction pairs to the gather ``acc`` (parallel-lines store).
+
+    ``acc[t, x] += sum_v w(x, v) B(I(x, v))`` over the directions of pairs
+    ``p0 .. p1-1``, pairs dealt round-robin to ``t = 0 .. T-1`` (one slab of
+    ``acc`` per worker: no two threads add into the same voxel).
+
+    Parameters
+    ----------
+    entries : (E,) int32, the shard's streams of hit ids (``workers.parallel_lines``)
+    pairs : (P, 2) int32 sphere indices of each pair (v, -v)
+    starts : (p1 - p0, 2) int64, first entry of each stream
+    nq : (N, 3) int32, offsets : (D, 3) int32, wdir : (D,) float64 (``A(v) / |v|``)
+    b : (N, 3) float64 radiosity read by this sweep, background : (3,) float64
+    acc : (T, N, 3) float64, accumulated in place
+    """
+    n = nq.shape[0]
+    threads = acc.shape[0]
+    npairs = p1 - p0
+    for t in prange(threads):
+        for j in range(t, npairs, threads):
+            dp = pairs[p0 + j, 0]
+            dm = pairs[p0 + j, 1]
+            v0 = np.int64(offsets[dp, 0])
+            v1 = np.int64(offsets[dp, 1])
+            v2 = np.int64(offsets[dp, 2])
+            wp = wdir[dp]
+            wm = wdir[dm]
+            pos_p = starts[j, 0]
+            pos_m = starts[j, 1]
+            for x in range(n):
+                dot = v0 * nq[x, 0] + v1 * nq[x, 1] + v2 * nq[x, 2]
+                if dot > 0:
+                    y = entries[pos_p]
+                    pos_p += 1
+                    w = dot * wp
+                elif dot < 0:
+                    y = entries[pos_m]
+                    pos_m += 1
+                    w = -dot * wm
+                else:
+                    continue
+                if y >= 0:
+                    acc[t, x, 0] += w * b[y, 0]
+                    acc[t, x, 1] += w * b[y, 1]
+                    acc[t, x, 2] += w * b[y, 2]
+                elif y == MISS:
+                    acc[t, x, 0] += w * background[0]
+                    acc[t, x, 1] += w * background[1]
+                    acc[t, x, 2] += w * background[2]
+
+
+@kernel(parallel=True)
+def finish_jacobi(acc, emit, rho, scale, b_new):
+    """``B_new = E + rho * s * sum_t acc[t]`` ``(N, 3)``, after all shards of a sweep are gathered."""
+    n = emit.shape[0]
+    for x in prange(n):
+        for k in range(3):
+            total = 0.0
+            for t in range(acc.shape[0]):
+                total += acc[t, x, k]
+            b_new[x, k] = emit[x, k] + rho[x, k] * scale[x] * total

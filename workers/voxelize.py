@@ -48,13 +48,14 @@ _CANCEL = 1e-2
 
 
 @kernel(inline="always")
-def _put(write, s, key_out, nrm_out, w_out, centre_out, key, nx, ny, nz, w, is_centre):
+def _put(write, s, key_out, nrm_out, w_out, sh_out, centre_out, key, nx, ny, nz, w, sh, is_centre):
     if write:
         key_out[s] = key
         nrm_out[s, 0] = nx
         nrm_out[s, 1] = ny
         nrm_out[s, 2] = nz
         w_out[s] = w
+        sh_out[s] = sh
         centre_out[s] = is_centre
 
 
@@ -62,10 +63,13 @@ def _put(write, s, key_out, nrm_out, w_out, centre_out, key, nx, ny, nz, w, is_c
 def _boundary_share(l0, l1, l2, x, y, area2, shared):
     # Barycentric coordinates within this tolerance (about _EPS voxel) are
     # zero.  Coordinate k is zero on the edge opposite vertex k, which is edge
-    # (k + 1) % 3 (edge e runs from vertex e to e + 1).  Only an outline edge,
-    # shared with no other triangle, halves the pixel: along a shared edge the
-    # neighbour's own sample of the same centre may fall in another voxel of
-    # a curved, two-voxel-thick layer, and each must count fully there.
+    # (k + 1) % 3 (edge e runs from vertex e to e + 1).  Only an edge not
+    # marked ``shared`` halves the pixel.  With no edge marked this is the
+    # triangle's part of the pixel's area (the sample's area weight); with
+    # the edges other triangles share marked, the pixel share of an emitter:
+    # along a shared edge the neighbour's own sample of the same centre may
+    # fall in another voxel of a curved, two-voxel-thick layer, and each must
+    # count fully there.
     tol = 4.0 * _EPS * np.sqrt((x[1] - x[0]) ** 2 + (y[1] - y[0]) ** 2 + (x[2] - x[0]) ** 2 + (y[2] - y[0]) ** 2) / abs(area2)
     z0 = abs(l0) <= tol and not shared[1]
     z1 = abs(l1) <= tol and not shared[2]
@@ -98,10 +102,13 @@ def _unit(x, y, z, fx, fy, fz):
 
 @kernel
 def _triangle_samples(tri, cn, fb, skip, shared, d, dims, write, start,
-                      key_out, nrm_out, w_out, centre_out):
+                      key_out, nrm_out, w_out, sh_out, centre_out):
     """Samples of one triangle; written from ``start`` if ``write``.  Returns their count.
 
-    ``skip (3,)`` marks edges left unsampled, ``d`` is the dominant axis.
+    ``skip (3,)`` marks edges left unsampled, ``shared (3,)`` edges another
+    triangle has too, ``d`` is the dominant axis.  ``w_out`` gets each
+    sample's area weight, ``sh_out`` a centre sample's pixel share (0 for
+    edge and vertex samples).
 
     Counting and filling run this same code, so the two passes always agree.
     """
@@ -114,8 +121,8 @@ def _triangle_samples(tri, cn, fb, skip, shared, d, dims, write, start,
         i1 = min(max(np.int64(np.floor(tri[v, 1])), 0), dims[1] - 1)
         i2 = min(max(np.int64(np.floor(tri[v, 2])), 0), dims[2] - 1)
         nx, ny, nz = _unit(cn[v, 0], cn[v, 1], cn[v, 2], fb[0], fb[1], fb[2])
-        _put(write, s, key_out, nrm_out, w_out, centre_out,
-             (i0 * d1 + i1) * d2 + i2, nx, ny, nz, EDGE_WEIGHT, False)
+        _put(write, s, key_out, nrm_out, w_out, sh_out, centre_out,
+             (i0 * d1 + i1) * d2 + i2, nx, ny, nz, EDGE_WEIGHT, 0.0, False)
         s += 1
     # --- edge samples: exact voxel traversal (Amanatides-Woo) --------------
     for e in range(3):
@@ -152,8 +159,8 @@ def _triangle_samples(tri, cn, fb, skip, shared, d, dims, write, start,
                                    (1.0 - tm) * cn[a, 1] + tm * cn[b, 1],
                                    (1.0 - tm) * cn[a, 2] + tm * cn[b, 2],
                                    fb[0], fb[1], fb[2])
-                _put(write, s, key_out, nrm_out, w_out, centre_out,
-                     (i0 * d1 + i1) * d2 + i2, nx, ny, nz, EDGE_WEIGHT, False)
+                _put(write, s, key_out, nrm_out, w_out, sh_out, centre_out,
+                     (i0 * d1 + i1) * d2 + i2, nx, ny, nz, EDGE_WEIGHT, 0.0, False)
                 s += 1
             for ax in range(3):
                 if t_max[ax] <= t_next:
@@ -176,6 +183,7 @@ def _triangle_samples(tri, cn, fb, skip, shared, d, dims, write, start,
     stride = np.array([d1 * d2, d2, np.int64(1)])
     x = np.empty(3)
     y = np.empty(3)
+    unshared = np.zeros(3, np.bool_)
     for v in range(3):
         x[v] = tri[v, ua]
         y[v] = tri[v, wa]
@@ -222,6 +230,12 @@ def _triangle_samples(tri, cn, fb, skip, shared, d, dims, write, start,
             # A pixel centre on an edge is shared with the neighbouring
             # triangle (or lies on the polygon's outline): it stands for half
             # a pixel of this triangle, at a vertex for the angle's share.
+            # That is its area, and the weight of its normal and material,
+            # whether or not the neighbour's sample of it lands in this voxel
+            # too: at a box's edge on a floor, full weights would let the
+            # box's two faces outvote the floor.  The emitter's pixel share
+            # counts a shared edge's centre fully (see _boundary_share).
+            part = _boundary_share(1.0 - l1 - l2, l1, l2, x, y, area2, unshared)
             share = _boundary_share(1.0 - l1 - l2, l1, l2, x, y, area2, shared)
             l1 = min(max(l1, 0.0), 1.0)
             l2 = min(max(l2, 0.0), 1.0)
@@ -234,8 +248,8 @@ def _triangle_samples(tri, cn, fb, skip, shared, d, dims, write, start,
                                l0 * cn[0, 1] + l1 * cn[1, 1] + l2 * cn[2, 1],
                                l0 * cn[0, 2] + l1 * cn[1, 2] + l2 * cn[2, 2],
                                fb[0], fb[1], fb[2])
-            _put(write, s, key_out, nrm_out, w_out, centre_out,
-                 k * stride[d] + u * stride[ua] + w * stride[wa], nx, ny, nz, weight * share, True)
+            _put(write, s, key_out, nrm_out, w_out, sh_out, centre_out,
+                 k * stride[d] + u * stride[ua] + w * stride[wa], nx, ny, nz, weight * part, share, True)
             s += 1
     return s - start
 
@@ -246,12 +260,13 @@ def _sample_all(triangles, corner_normals, fallback, skip, shared, axis, dims):
     dummy_k = np.empty(0, np.int64)
     dummy_n = np.empty((0, 3), np.float32)
     dummy_w = np.empty(0, np.float32)
+    dummy_s = np.empty(0, np.float32)
     dummy_c = np.empty(0, np.bool_)
     counts = np.empty(t_count, np.int64)
     for t in prange(t_count):
         counts[t] = _triangle_samples(triangles[t], corner_normals[t], fallback[t], skip[t], shared[t],
                                       axis[t], dims, False, 0,
-                                      dummy_k, dummy_n, dummy_w, dummy_c)
+                                      dummy_k, dummy_n, dummy_w, dummy_s, dummy_c)
     offsets = np.empty(t_count + 1, np.int64)
     offsets[0] = 0
     for t in range(t_count):
@@ -260,11 +275,12 @@ def _sample_all(triangles, corner_normals, fallback, skip, shared, axis, dims):
     keys = np.empty(total, np.int64)
     nrm = np.empty((total, 3), np.float32)
     wts = np.empty(total, np.float32)
+    shs = np.empty(total, np.float32)
     centre = np.empty(total, np.bool_)
     for t in prange(t_count):
         _triangle_samples(triangles[t], corner_normals[t], fallback[t], skip[t], shared[t],
-                          axis[t], dims, True, offsets[t], keys, nrm, wts, centre)
-    return keys, nrm, wts, centre, offsets
+                          axis[t], dims, True, offsets[t], keys, nrm, wts, shs, centre)
+    return keys, nrm, wts, shs, centre, offsets
 
 
 @kernel(parallel=True)
@@ -513,7 +529,7 @@ def voxelize(triangles, corner_normals, triangle_material, material_priority, di
     fb /= np.linalg.norm(fb, axis=1, keepdims=True)
 
     skip, shared = _seamless_edges(tri, axis)
-    keys, nrm, wts, centre, offsets = _sample_all(tri, cn, fb, skip, shared, axis, dims)
+    keys, nrm, wts, shs, centre, offsets = _sample_all(tri, cn, fb, skip, shared, axis, dims)
     smat = np.repeat(tmat, np.diff(offsets))
 
     # Sort samples by (voxel, material): a voxel is one run, its materials sub-runs.
@@ -539,9 +555,9 @@ def voxelize(triangles, corner_normals, triangle_material, material_priority, di
     per_c = np.where(has_c, area / np.where(has_c, c_sum, 1.0), 0.0)
     per_e = np.where(has_c | (e_sum <= 0), 0.0, area / np.where(e_sum > 0, e_sum, 1.0))
     area_w = w64 * np.where(centre, per_c[tri_of], per_e[tri_of])
-    # the pixel share of each centre sample: 1 inside, 1/2 on an edge, the
-    # angle's share at a vertex (its weight over the pixel's area 1/|n_d|)
-    nd = np.abs(geo[np.arange(len(geo)), axis]) / np.maximum(np.linalg.norm(geo, axis=1), 1e-300)
+    # the pixel share of each centre sample (from the kernel): 1 inside and
+    # on a shared edge, 1/2 on an outline edge, the angle's share at an
+    # outline vertex
     # an edge sample of a triangle with no outline edge (all three shared:
     # inside a closed or larger surface) stands for a whole pixel of it too,
     # as in the second voxel layer of a curved surface
@@ -554,7 +570,7 @@ def voxelize(triangles, corner_normals, triangle_material, material_priority, di
     for k in range(3):
         has = counts > k
         full[offsets[:-1][has] + k] = (closed & ~rim[:, k])[has]
-    share_w = np.where(centre, w64 * nd[tri_of], full)
+    share_w = np.where(centre, shs.astype(np.float64), full)
     normal, material, centred, spread, covered, share = _reduce(
         order, starts, smat[order], nrm, wts, centre, area_w, share_w, prio
     )

@@ -1,0 +1,209 @@
+"""Visibility by families of parallel lines (workers/parallel_lines.py) against its definition."""
+
+import numba
+import numpy as np
+import pytest
+
+from tests import naive
+from tests.test_lines import box_shell, random_scene
+from workers.lines import MISS
+from workers.octree import build_octree, depth_for, morton_order
+from workers.parallel_lines import (
+    _frame,
+    _move_rem,
+    _next_code,
+    _step,
+    axis_layouts,
+    direction_pairs,
+    link_lines,
+    neighbour_lists,
+    pair_counts,
+    stream_starts,
+    trace_pairs,
+)
+from workers.propagate import direction_weights, finish_jacobi, gather_pairs, jacobi_rows, weight_scales
+from workers.sphere import discrete_sphere
+from workers.visibility import front_counts
+from workers.lines import quantize_normals
+
+
+def trace_all(ijk, nq, crease, dims, offsets, threads=2):
+    """All streams of a scene, decoded: ``{(pair, sign): hits}`` in voxel id order."""
+    dims = np.asarray(dims, np.int64)
+    depth = depth_for(dims)
+    children = build_octree(ijk, depth)
+    pairs = direction_pairs(offsets)
+    counts = pair_counts(nq, offsets, pairs, 0, len(pairs))
+    starts, total = stream_starts(counts)
+    entries = trace_pairs(*neighbour_lists(children, depth, dims, ijk, nq), dims, ijk, nq, crease, offsets, pairs, 0, len(pairs),
+                          *axis_layouts(ijk, dims), starts, total, threads)
+    out = {}
+    for j in range(len(pairs)):
+        for k in range(2):
+            a = starts[j, k]
+            out[j, k] = entries[a : a + counts[j, k]].astype(np.int64)
+    return pairs, counts, entries, out
+
+
+def test_pairs_are_opposite_and_cover_the_sphere():
+    offsets, _ = discrete_sphere(9)
+    pairs = direction_pairs(offsets)
+    assert 2 * len(pairs) == len(offsets)
+    assert sorted(pairs.ravel().tolist()) == list(range(len(offsets)))
+    assert (offsets[pairs[:, 0]] == -offsets[pairs[:, 1]]).all()
+    dom = np.abs(offsets[pairs[:, 0]]).argmax(axis=1)
+    assert (offsets[pairs[:, 0]][np.arange(len(pairs)), dom] > 0).all()
+
+
+@pytest.mark.parametrize("radius", [3, 7])
+def test_lines_partition_the_grid_and_every_prefix_is_6_connected(radius):
+    # every cell of a full grid is a voxel: the links are the lines themselves
+    dims = np.array([9, 8, 10], np.int64)
+    ijk = np.argwhere(np.ones(dims, bool)).astype(np.int32)
+    ids = np.full(tuple(dims), -1)
+    ids[tuple(ijk.T)] = np.arange(len(ijk))
+    layout = axis_layouts(ijk, dims)
+    offsets, _ = discrete_sphere(radius)
+    n = len(ijk)
+    last = np.empty((dims.sum() + 2) ** 2, np.int32)
+    nxt, prv, rem = np.empty(n, np.int32), np.empty(n, np.int32), np.empty((n, 2), np.int32)
+    for i, _ in direction_pairs(offsets):
+        v = offsets[i].astype(np.int64)
+        A, B, C = _frame(*v)
+        sB, sC = (1 if v[B] >= 0 else -1), (1 if v[C] >= 0 else -1)
+        a, b, c = (abs(int(v[k])) for k in (A, B, C))
+        link_lines(v[0], v[1], v[2], dims, ijk, *(x[A] for x in layout), last, nxt, prv, rem)
+        assert (prv[nxt[nxt >= 0]] == np.flatnonzero(nxt >= 0)).all()  # links are mutual
+        starts = np.flatnonzero(prv < 0)
+        seen = 0
+        for s in starts:
+            line, x = [s], s
+            while nxt[x] >= 0:
+                code = _next_code(rem[x, 0], rem[x, 1], a, b, c, True)
+                step = np.array(_step(code, True, A, B, C, 1, sB, sC))
+                # the remainders say where the next cell is, both ways
+                back = _move_rem(code, True, rem[x, 0], rem[x, 1], a, b, c)
+                cell = ijk[x] + step
+                if ((cell >= 0) & (cell < dims)).all():  # else the line leaves the grid there
+                    assert tuple(ijk[nxt[x]]) == tuple(cell), (v, ijk[x], cell)
+                    assert tuple(rem[nxt[x]]) == back
+                    assert _next_code(*back, a, b, c, False) == code
+                x = nxt[x]
+                line.append(x)
+            cells = ijk[line].astype(np.int64)
+            # each cell touches (6-neighbour) an earlier one: every prefix is 6-connected
+            for k in range(1, len(cells)):
+                assert (np.abs(cells[:k] - cells[k]).sum(axis=1) == 1).any(), (v, cells[: k + 1])
+            # one or two values of each other axis per slab of the dominant one
+            for ua in np.unique(cells[:, A]):
+                sl = cells[cells[:, A] == ua]
+                assert len(np.unique(sl[:, B])) <= 2 and len(np.unique(sl[:, C])) <= 2
+            seen += len(line)
+        assert seen == n  # each voxel on exactly one line
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_trace_pairs_equals_the_definition(seed):
+    ijk, nq, crease, ids = random_scene(seed)
+    offsets, _ = discrete_sphere(4)
+    pairs, counts, _, got = trace_all(ijk, nq, crease, ids.shape, offsets)
+    occupied = ids >= 0
+    checked = 0
+    for j, (i, _) in enumerate(pairs):
+        plus, minus = naive.parallel_line_hits(occupied, ids, ijk, nq, crease, tuple(int(c) for c in offsets[i]))
+        for k, want in ((0, plus), (1, minus)):
+            assert counts[j, k] == len(want)
+            assert got[j, k].tolist() == [want[x] for x in sorted(want)], (offsets[i], k)
+            checked += len(want)
+    assert checked > 50_000
+
+
+def test_thread_count_does_not_change_the_store():
+    ijk, nq, crease, ids = random_scene(4)
+    offsets, _ = discrete_sphere(5)
+    one = trace_all(ijk, nq, crease, ids.shape, offsets, threads=1)[2]
+    two = trace_all(ijk, nq, crease, ids.shape, offsets, threads=3)[2]
+    assert np.array_equal(one, two)
+
+
+def test_closed_box_has_no_leaks():
+    ijk, nq, crease = box_shell(12)
+    offsets, _ = discrete_sphere(8)
+    _, counts, _, got = trace_all(ijk, nq, crease, (14, 14, 14), offsets)
+    hits = np.concatenate(list(got.values()))
+    assert len(hits) == counts.sum() > 0
+    assert not (hits == MISS).any()
+    # and no line sees its own start
+    assert (hits >= 0).all()
+
+
+def test_tilted_plane_never_sees_itself():
+    n = np.array([0.3, 1.0, 0.2])
+    n /= np.linalg.norm(n)
+    pts = [(i, int(np.floor(20 - (0.3 * i + 0.2 * k) + 0.5)), k) for i in range(30) for k in range(30)]
+    ijk = np.array(pts, np.int32)
+    ijk = ijk[morton_order(ijk)]
+    nq = quantize_normals(np.tile(n, (len(ijk), 1)))
+    offsets, _ = discrete_sphere(12)
+    _, counts, _, got = trace_all(ijk, nq, np.zeros(len(ijk), np.int8), (30, 30, 30), offsets)
+    # the back side (v . n < 0) is not the plane's to see either: only misses
+    assert counts[:, 0].sum() > 0
+    assert all((h == MISS).all() for h in got.values())
+
+
+def test_parallel_pass_is_integer_only():
+    # a fresh, serial compile of the linking pass and of the whole shard kernel: no float in numba's type map
+    ijk, nq, crease = box_shell(4)
+    dims = np.array([6, 6, 6], np.int64)
+    layout = axis_layouts(ijk, dims)
+    offsets, _ = discrete_sphere(2)
+    pairs = direction_pairs(offsets)
+    counts = pair_counts(nq, offsets, pairs, 0, len(pairs))
+    starts, total = stream_starts(counts)
+    children = build_octree(ijk, 3)
+    nb = neighbour_lists(children, 3, dims, ijk, nq)
+    for fn, args in (
+        (trace_pairs, (*nb, dims, ijk, nq, crease, offsets, pairs, 0, len(pairs), *layout, starts, total, 1)),
+    ):
+        fresh = numba.njit(fn.py_func)
+        fresh(*args)
+        cres = fresh.overloads[fresh.signatures[0]]
+        types = {str(t) for t in cres.type_annotation.typemap.values()}
+        assert types and not any("float" in t or "complex" in t for t in types), types
+
+
+def test_gather_pairs_equals_the_row_sweep():
+    # the same I(x, v) laid out as the walk's rows gives the same Jacobi sweep
+    ijk, nq, crease, ids = random_scene(5)
+    n = len(ijk)
+    offsets, solid = discrete_sphere(4)
+    pairs, counts, entries, got = trace_all(ijk, nq, crease, ids.shape, offsets)
+    width = int(front_counts(nq, offsets).max())
+    rows = np.full((n, width), -2, np.int32)
+    fill = np.zeros(n, np.int64)
+    # rows are in sphere order of the front directions
+    col_of = {}
+    for x in range(n):
+        front = [d for d in range(len(offsets)) if int(offsets[d] @ nq[x]) > 0]
+        col_of[x] = {d: c for c, d in enumerate(front)}
+    for j, (dp, dm) in enumerate(pairs):
+        for k, d in ((0, dp), (1, dm)):
+            xs = [x for x in range(n) if (int(offsets[dp] @ nq[x]) > 0) == (k == 0) and int(offsets[dp] @ nq[x]) != 0]
+            for x, h in zip(xs, got[j, k]):
+                rows[x, col_of[x][d]] = h
+                fill[x] += 1
+    assert (fill == front_counts(nq, offsets)).all()
+    rng = np.random.default_rng(0)
+    b = rng.random((n, 3))
+    emit, rho = rng.random((n, 3)), 0.9 * rng.random((n, 3))
+    background = np.array([0.3, 0.2, 0.1])
+    scale, _ = weight_scales(nq, offsets, solid, True)
+    wdir = direction_weights(offsets, solid)
+    want = np.empty_like(b)
+    jacobi_rows(rows, 0, nq, offsets, wdir, scale, emit, rho, background, b, want)
+    acc = np.zeros((2, n, 3))
+    starts, _ = stream_starts(counts)
+    gather_pairs(entries, pairs, 0, len(pairs), starts, nq, offsets, wdir, b, background, acc)
+    got_b = np.empty_like(b)
+    finish_jacobi(acc, emit, rho, scale, got_b)
+    assert np.allclose(got_b, want, rtol=1e-12, atol=1e-12)

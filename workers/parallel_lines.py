@@ -1,0 +1,512 @@
+"""Visibility by families of parallel discrete lines (Chatelier and Malgouyres, 2006).
+
+The paper's walk (``workers.lines``) traces one line per voxel and direction,
+so its cost grows with the line length.  Here the lines of one direction are
+a *partition* of the grid: every cell belongs to exactly one line of the
+family, the surface voxels of a line are linked to their successor in one
+pass over the voxels, and I(x, v) is the successor of x on its line (I(x, -v)
+its predecessor).  One direction pair costs O(N), whatever the scene's size.
+
+The family of direction ``v``.  Write v in coordinates ``u = s * p`` (``s``
+the signs of v, so all of v's components are >= 0) with ``A`` the dominant
+axis (ties: the lowest) and ``B < C`` the two others, ``a = |v_A| >= b =
+|v_B|, c = |v_C|``.  A cell ``u`` lies on line ``(k1, k2)`` with
+
+    k1 = floor((b u_A - a u_B) / (a + b)),   k2 = floor((c u_A - a u_C) / (a + c))
+
+the two projections on the planes (A, B) and (A, C) are 2D standard (4-connected)
+arithmetic lines of thickness ``a + b`` and ``a + c``, and in every slab ``u_A``
+a line holds a run of one or two values of ``u_B`` and one or two of ``u_C``.
+Cells of a line are ordered by ``u_A``, then ``u_B``, then ``u_C``: every
+prefix of a line is 6-connected, so a line cannot cross a 6-separating surface
+without meeting one of its voxels (the property the paper's walk has by
+construction).  Only integer arithmetic is used.
+
+Own-surface rule and first step.  The same rules as the walk, with the walk's
+"first cell after x" replaced by the next cell of x's line (occupied or not):
+
+* a voxel y met on the line is skipped when it belongs to x's own surface
+  (``v . n_y > 0``, ``n_x . n_y >= 1/2``, y's centre less than 1.5 voxels above
+  x's tangent plane; see ``workers.lines``);
+* when the next cell of the line is empty and lies behind x's tangent plane
+  (more than half a voxel, any depth on a crease), x sees the occupied
+  neighbour facing the line most squarely (``workers.lines._blocking_neighbour``).
+
+Layout of the output (one shard = a batch of direction pairs): for each pair
+``(v, -v)`` in batch order, the hits of direction v for every voxel x with
+``v . nq_x > 0`` in id order, then those of -v for every x with ``v . nq_x <
+0`` (voxel ids, MISS for the background).  Ids, not deltas between
+consecutive hits: neighbouring voxels often see the very same voxel, and lz4
+finds those repeats in ids better than in deltas (2.35x against 1.72x on the
+living room at scale 1/8).
+"""
+
+import numpy as np
+from numba import prange
+
+from workers.jit import kernel
+from workers.lines import _SAME_SURFACE_DOT, _SLAB_TWICE, MISS, NORMAL_SCALE
+from workers.octree import EMPTY, locate
+
+
+def direction_pairs(offsets):
+    """Pair each direction with its opposite.
+
+    Parameters
+    ----------
+    offsets : (D, 3) int32, a centrally symmetric direction set (the discrete sphere)
+
+    Returns
+    -------
+    pairs : (P, 2) int32, sphere indices ``(i, j)`` with ``offsets[j] == -offsets[i]``
+        and ``offsets[i]`` positive on its dominant axis; P = D / 2, in the
+        sphere order of the first members.
+    """
+    off = np.asarray(offsets, np.int64)
+    index = {tuple(v): d for d, v in enumerate(off.tolist())}
+    pairs = []
+    for d, v in enumerate(off.tolist()):
+        dom = int(np.argmax(np.abs(v)))  # argmax returns the lowest axis on ties
+        if v[dom] > 0:
+            opposite = index.get(tuple(-x for x in v))
+            if opposite is None:
+                raise ValueError(f"direction {v} has no opposite in the direction set")
+            pairs.append((d, opposite))
+    if 2 * len(pairs) != len(off):
+        raise ValueError("direction set is not centrally symmetric")
+    return np.array(pairs, np.int32).reshape(-1, 2)
+
+
+def axis_layouts(ijk, dims):
+    """Voxels sorted for the line passes, once per dominant axis.
+
+    For dominant axis A (others B < C), voxels are sorted by (p_A, p_B, p_C);
+    a *row* is a run of equal (p_A, p_B), a *slab* a run of equal p_A.
+
+    Returns
+    -------
+    order : (3, N) int32, voxel ids in that order
+    row_start : (3, R + 1) int32, first position of each row (padded with N)
+    row_b : (3, R) int32, p_B of each row
+    slab_row : (3, max(dims) + 1) int32, first row of each slab p_A (all slabs, empty ones too)
+    """
+    ijk = np.asarray(ijk, np.int64)
+    n = len(ijk)
+    dims = [int(d) for d in dims]
+    orders, starts, bs, slabs = [], [], [], []
+    for a in range(3):
+        b, c = [x for x in range(3) if x != a]
+        o = np.lexsort((ijk[:, c], ijk[:, b], ijk[:, a]))
+        pa, pb = ijk[o, a], ijk[o, b]
+        new_row = np.ones(n, bool)
+        if n:
+            new_row[1:] = (pa[1:] != pa[:-1]) | (pb[1:] != pb[:-1])
+        first = np.flatnonzero(new_row)
+        orders.append(o.astype(np.int32))
+        starts.append(np.append(first, n).astype(np.int32))
+        bs.append(pb[first].astype(np.int32))
+        row_pa = pa[first]
+        slabs.append(np.searchsorted(row_pa, np.arange(max(dims) + 1)).astype(np.int32))
+    rmax = max(len(s) for s in starts)
+    row_start = np.full((3, rmax), n, np.int32)
+    row_b = np.zeros((3, rmax - 1 if rmax else 0), np.int32)
+    slab_row = np.stack(slabs)
+    for a in range(3):
+        row_start[a, : len(starts[a])] = starts[a]
+        row_b[a, : len(bs[a])] = bs[a]
+        # slabs past the last voxel point at the row count of this axis
+        slab_row[a] = np.minimum(slab_row[a], len(starts[a]) - 1)
+    return np.ascontiguousarray(np.stack(orders)), row_start, row_b, np.ascontiguousarray(slab_row)
+
+
+@kernel(inline="always")
+def _frame(v0, v1, v2):
+    # dominant axis A (lowest on ties), B < C the others, signs s, magnitudes a >= b, c
+    m0, m1, m2 = abs(v0), abs(v1), abs(v2)
+    if m0 >= m1 and m0 >= m2:
+        A, B, C = 0, 1, 2
+    elif m1 >= m2:
+        A, B, C = 1, 0, 2
+    else:
+        A, B, C = 2, 0, 1
+    return A, B, C
+
+
+@kernel(inline="always")
+def _comp(v0, v1, v2, axis):
+    return v0 if axis == 0 else (v1 if axis == 1 else v2)
+
+
+@kernel(inline="always")
+def _step(code, forward, A, B, C, sA, sB, sC):
+    # Offset (grid coordinates) from a cell to the next (forward) or previous
+    # cell of its line, from the step code of the linking pass (transformed
+    # coordinates: 0 = C, 1 = B, 2 = B - C, 3 = A; negated backwards).
+    dA = 0
+    dB = 0
+    dC = 0
+    if code == 0:
+        dC = 1
+    elif code == 1:
+        dB = 1
+    elif code == 2:
+        dB = 1
+        dC = -1
+    else:
+        dA = 1
+    if not forward:
+        dA, dB, dC = -dA, -dB, -dC
+    e0 = sA * dA if A == 0 else (sB * dB if B == 0 else sC * dC)
+    e1 = sA * dA if A == 1 else (sB * dB if B == 1 else sC * dC)
+    e2 = sA * dA if A == 2 else (sB * dB if B == 2 else sC * dC)
+    return e0, e1, e2
+
+
+@kernel
+def link_lines(v0, v1, v2, dims, ijk, order, row_start, row_b, slab_row, last, nxt, prv, rem):
+    """Link every voxel to its neighbours on its line of direction v (one O(N) pass).
+
+    Parameters
+    ----------
+    v0, v1, v2 : int, the direction, positive on its dominant axis
+    dims : (3,) int64 grid shape; ijk : (N, 3) int32
+    order, row_start, row_b, slab_row : the layout of the dominant axis (see :func:`axis_layouts`)
+    last : (L,) int32 scratch, L >= (dims_A + dims_B + 2) * (dims_A + dims_C + 2)
+    nxt, prv : (N,) int32, out: next / previous voxel on the line, -1 at its ends
+    rem : (N, 2) int32, out: ``r1, r2``, the remainders of the two key
+        divisions (``0 <= r1 < a + b``), from which :func:`_next_code` walks
+        the line cell by cell
+    """
+    A, B, C = _frame(v0, v1, v2)
+    a = np.int64(abs(_comp(v0, v1, v2, A)))
+    b = np.int64(abs(_comp(v0, v1, v2, B)))
+    c = np.int64(abs(_comp(v0, v1, v2, C)))
+    sB = np.int64(1 if _comp(v0, v1, v2, B) >= 0 else -1)
+    sC = np.int64(1 if _comp(v0, v1, v2, C) >= 0 else -1)
+    w1 = a + b
+    w2 = a + c
+    dA = dims[A]
+    dB = dims[B]
+    dC = dims[C]
+    # ranges of the line keys over the grid (u_B = sB p_B, u_C = sC p_C)
+    ub_hi = dB - 1 if sB > 0 else 0
+    ub_lo = 0 if sB > 0 else 1 - dB
+    uc_hi = dC - 1 if sC > 0 else 0
+    uc_lo = 0 if sC > 0 else 1 - dC
+    k1_lo = (-a * ub_hi) // w1
+    k1_hi = (b * (dA - 1) - a * ub_lo) // w1
+    k2_lo = (-a * uc_hi) // w2
+    k2_hi = (c * (dA - 1) - a * uc_lo) // w2
+    n2 = k2_hi - k2_lo + 1
+    nlines = (k1_hi - k1_lo + 1) * n2
+    last[:nlines] = -1
+    for ua in range(dA):
+        r_lo = slab_row[ua]
+        r_hi = slab_row[ua + 1]
+        for rr in range(r_hi - r_lo):
+            row = r_lo + rr if sB > 0 else r_hi - 1 - rr
+            ub = sB * row_b[row]
+            g1 = b * ua - a * ub
+            k1 = g1 // w1
+            r1 = g1 - k1 * w1
+            e_lo = row_start[row]
+            e_hi = row_start[row + 1]
+            base = (k1 - k1_lo) * n2 - k2_lo
+            for ee in range(e_hi - e_lo):
+                e = e_lo + ee if sC > 0 else e_hi - 1 - ee
+                y = order[e]
+                uc = sC * ijk[y, C]
+                g2 = c * ua - a * uc
+                k2 = g2 // w2
+                r2 = g2 - k2 * w2
+                line = base + k2
+                p = last[line]
+                prv[y] = p
+                nxt[y] = -1
+                if p >= 0:
+                    nxt[p] = y
+                last[line] = y
+                rem[y, 0] = r1
+                rem[y, 1] = r2
+
+
+@kernel(inline="always")
+def _next_code(r1, r2, a, b, c, forward):
+    # Step code (see _step) from a cell of a line to the next (forward) or
+    # previous cell, from the cell's key remainders.  Forward: u_C + 1 if it
+    # is still on this slab's run; else the next row's first u_C; else the
+    # next slab, whose runs start where this slab's end (standard lines).
+    if forward:
+        if r2 >= a:
+            return 0
+        if r1 >= a:
+            return 1 if r2 >= c else 2
+        return 3
+    if r2 < c:
+        return 0
+    if r1 < b:
+        return 1 if r2 < a else 2
+    return 3
+
+
+@kernel(inline="always")
+def _move_rem(code, forward, r1, r2, a, b, c):
+    # the remainders of the cell one step on (g1 = b u_A - a u_B, g2 = c u_A - a u_C)
+    s = 1 if forward else -1
+    if code == 0:
+        return r1, r2 - s * a
+    if code == 1:
+        return r1 - s * a, r2
+    if code == 2:
+        return r1 - s * a, r2 + s * a
+    return r1 + s * b, r2 + s * c
+
+
+@kernel(inline="always")
+def _resolve(x, forward, v0, v1, v2, link, rem, ijk, nq, crease, nb_start, nb_ids, A, B, C, a, b, c, sB, sC):
+    # I(x, v) from the links of x's line (see the module docstring).
+    x0 = np.int64(ijk[x, 0])
+    x1 = np.int64(ijk[x, 1])
+    x2 = np.int64(ijk[x, 2])
+    n0 = np.int64(nq[x, 0])
+    n1 = np.int64(nq[x, 1])
+    n2 = np.int64(nq[x, 2])
+    threshold = 0 if crease[x] else -NORMAL_SCALE
+    y = link[x]
+    # Near x, walk the line cell by cell: a cell of a line can lie up to
+    # about a voxel off the continuous line, so near a crease or a wall's edge
+    # the line may slip out behind x's tangent plane through a cell next to x,
+    # or next to the own-surface voxels it passes along the crease.  The
+    # first empty cell behind the plane sends the line to the neighbour of x
+    # that blocks it, if one faces it.  Near = within one cell (26-neighbour)
+    # of x or of the last own-surface voxel passed.
+    r1 = np.int64(rem[x, 0])
+    r2 = np.int64(rem[x, 1])
+    searched = False
+    # In the line's frame (u = s * p: A, B, C with v's signs), where a step
+    # is +-1 on one axis (or +-(B - C)).  nA, nB, nC: x's normal in that frame.
+    nA = n0 if A == 0 else (n1 if A == 1 else n2)
+    nB = sB * (n0 if B == 0 else (n1 if B == 1 else n2))
+    nC = sC * (n0 if C == 0 else (n1 if C == 1 else n2))
+    # Skip the walk when no cell of the line can be behind: a cell of x's line
+    # is less than 1 + b/a cells off the continuous line along B and 1 + c/a
+    # along C, and the continuous line only rises, so
+    # D . n > -((a + b) |n_B| + (a + c) |n_C|) / a.
+    near = 2 * ((a + b) * abs(nB) + (a + c) * abs(nC)) > -threshold * a
+    g = 1 if forward else -1
+    dA = 0
+    dB = 0
+    dC = 0
+    pA = 0
+    pB = 0
+    pC = 0
+    yA, yB, yC = _frame_offset(y, ijk, x0, x1, x2, A, B, C, sB, sC)
+    while near:
+        code = _next_code(r1, r2, a, b, c, forward)
+        r1, r2 = _move_rem(code, forward, r1, r2, a, b, c)
+        if code == 0:
+            dC += g
+        elif code == 1:
+            dB += g
+        elif code == 2:
+            dB += g
+            dC -= g
+        else:
+            dA += g
+        if abs(dA - pA) > 1 or abs(dB - pB) > 1 or abs(dC - pC) > 1:
+            break
+        if y >= 0 and dA == yA and dB == yB and dC == yC:
+            if not _own_surface(y, v0, v1, v2, n0, n1, n2, x0, x1, x2, ijk, nq):
+                return y
+            y = link[y]
+            yA, yB, yC = _frame_offset(y, ijk, x0, x1, x2, A, B, C, sB, sC)
+            pA = dA
+            pB = dB
+            pC = dC
+        elif not searched and 2 * (dA * nA + dB * nB + dC * nC) < threshold:
+            searched = True
+            blocker = _facing_neighbour(x, v0, v1, v2, nb_start, nb_ids, nq)
+            if blocker >= 0:
+                return blocker
+    while y >= 0:
+        if not _own_surface(y, v0, v1, v2, n0, n1, n2, x0, x1, x2, ijk, nq):
+            return y
+        y = link[y]
+    return MISS
+
+
+@kernel(inline="always")
+def _frame_offset(y, ijk, x0, x1, x2, A, B, C, sB, sC):
+    # ijk[y] - x in the line's frame (0s for y < 0: never compared then)
+    if y < 0:
+        return np.int64(0), np.int64(0), np.int64(0)
+    e0 = np.int64(ijk[y, 0]) - x0
+    e1 = np.int64(ijk[y, 1]) - x1
+    e2 = np.int64(ijk[y, 2]) - x2
+    tA = e0 if A == 0 else (e1 if A == 1 else e2)
+    tB = sB * (e0 if B == 0 else (e1 if B == 1 else e2))
+    tC = sC * (e0 if C == 0 else (e1 if C == 1 else e2))
+    return tA, tB, tC
+
+
+@kernel(inline="always")
+def _facing_neighbour(x, v0, v1, v2, nb_start, nb_ids, nq):
+    # the occupied 26-neighbour of x that faces the line most squarely
+    # (smallest v . n_y < 0, first in scan order on ties), -1 if none
+    best = -1
+    best_dot = np.int64(0)
+    for k in range(nb_start[x], nb_start[x + 1]):
+        y = nb_ids[k]
+        dot = v0 * nq[y, 0] + v1 * nq[y, 1] + v2 * nq[y, 2]
+        if dot < best_dot:
+            best = y
+            best_dot = dot
+    return best
+
+
+@kernel(parallel=True)
+def neighbour_lists(children, depth, dims, ijk, nq):
+    """Occupied 26-neighbours of every voxel that may block its lines, CSR: ``(start (N + 1,) int64, ids (M,) int32)``.
+
+    In scan order (d0, d1, d2 each -1, 0, 1): the order of the blocking
+    neighbour's tie rule.  Neighbours with the voxel's own integer normal
+    are left out (they never face its lines), so most voxels of a flat
+    surface have none; cheaper than 26 octree lookups for every line.
+    """
+    n = ijk.shape[0]
+    count = np.zeros(n + 1, np.int64)
+    for x in prange(n):
+        c = 0
+        for d in range(27):
+            y = _neighbour(children, depth, dims, ijk, nq, x, d)
+            if y >= 0:
+                c += 1
+        count[x + 1] = c
+    start = np.cumsum(count)
+    ids = np.empty(start[n], np.int32)
+    for x in prange(n):
+        k = start[x]
+        for d in range(27):
+            y = _neighbour(children, depth, dims, ijk, nq, x, d)
+            if y >= 0:
+                ids[k] = y
+                k += 1
+    return start, ids
+
+
+@kernel(inline="always")
+def _neighbour(children, depth, dims, ijk, nq, x, d):
+    # id of the voxel at x + (d // 9 - 1, d // 3 % 3 - 1, d % 3 - 1), -1 if empty, outside or x
+    if d == 13:
+        return -1
+    y0 = np.int64(ijk[x, 0]) + d // 9 - 1
+    y1 = np.int64(ijk[x, 1]) + (d // 3) % 3 - 1
+    y2 = np.int64(ijk[x, 2]) + d % 3 - 1
+    if y0 < 0 or y1 < 0 or y2 < 0 or y0 >= dims[0] or y1 >= dims[1] or y2 >= dims[2]:
+        return -1
+    leaf, _, _, _, _ = locate(children, depth, y0, y1, y2)
+    if leaf == EMPTY:
+        return -1
+    # a neighbour with x's very normal never faces a line in x's front
+    # hemisphere (v . n_y = v . n_x > 0): leave it out, most of a flat surface's are
+    if nq[leaf, 0] == nq[x, 0] and nq[leaf, 1] == nq[x, 1] and nq[leaf, 2] == nq[x, 2]:
+        return -1
+    return leaf
+
+
+@kernel(inline="always")
+def _own_surface(y, v0, v1, v2, n0, n1, n2, x0, x1, x2, ijk, nq):
+    # the walk's own-surface rule (workers.lines): leaving y's surface, normal
+    # within 60 degrees of x's, centre less than 1.5 voxels above x's tangent plane
+    leaving = v0 * nq[y, 0] + v1 * nq[y, 1] + v2 * nq[y, 2] > 0
+    same = n0 * nq[y, 0] + n1 * nq[y, 1] + n2 * nq[y, 2] >= _SAME_SURFACE_DOT
+    height2 = 2 * ((ijk[y, 0] - x0) * n0 + (ijk[y, 1] - x1) * n1 + (ijk[y, 2] - x2) * n2)
+    return leaving and same and height2 < _SLAB_TWICE
+
+
+@kernel(parallel=True)
+def pair_counts(nq, offsets, pairs, p0, p1):
+    """Entries of each direction of pairs ``p0 .. p1-1``: ``(P, 2) int64``, front voxels of v and of -v."""
+    n = nq.shape[0]
+    out = np.zeros((p1 - p0, 2), np.int64)
+    for j in prange(p1 - p0):
+        d = pairs[p0 + j, 0]
+        v0 = np.int64(offsets[d, 0])
+        v1 = np.int64(offsets[d, 1])
+        v2 = np.int64(offsets[d, 2])
+        cp = 0
+        cm = 0
+        for x in range(n):
+            dot = v0 * nq[x, 0] + v1 * nq[x, 1] + v2 * nq[x, 2]
+            if dot > 0:
+                cp += 1
+            elif dot < 0:
+                cm += 1
+        out[j, 0] = cp
+        out[j, 1] = cm
+    return out
+
+
+@kernel(parallel=True)
+def trace_pairs(nb_start, nb_ids, dims, ijk, nq, crease, offsets, pairs, p0, p1, order, row_start, row_b, slab_row,
+                starts, total, threads):
+    """Visibility entries of direction pairs ``p0 .. p1-1`` (one shard).
+
+    Parameters
+    ----------
+    nb_start, nb_ids : occupied 26-neighbours, from :func:`neighbour_lists`
+    dims : (3,) int64; ijk, nq : (N, 3) int32; crease : (N,) int8
+    offsets : (D, 3) int32 directions; pairs : (P, 2) int32 from :func:`direction_pairs`
+    order, row_start, row_b, slab_row : from :func:`axis_layouts`
+    starts : (p1 - p0, 2) int64, first entry of each stream in the output
+        (exclusive prefix sum of :func:`pair_counts`, row-major); total : int, all entries
+    threads : int, pairs are dealt round-robin to this many workers, each
+        with its own scratch (deterministic output whatever the scheduling)
+
+    Returns
+    -------
+    entries : (total,) int32, see the module docstring.
+    """
+    n = ijk.shape[0]
+    npairs = p1 - p0
+    entries = np.empty(total, np.int32)
+    lines_cap = (dims[0] + dims[1] + dims[2] + 2) ** 2
+    for t in prange(threads):
+        last = np.empty(lines_cap, np.int32)
+        nxt = np.empty(n, np.int32)
+        prv = np.empty(n, np.int32)
+        rem = np.empty((n, 2), np.int32)
+        for j in range(t, npairs, threads):
+            d = pairs[p0 + j, 0]
+            v0 = np.int64(offsets[d, 0])
+            v1 = np.int64(offsets[d, 1])
+            v2 = np.int64(offsets[d, 2])
+            A, B, C = _frame(v0, v1, v2)
+            a = np.int64(abs(_comp(v0, v1, v2, A)))
+            b = np.int64(abs(_comp(v0, v1, v2, B)))
+            c = np.int64(abs(_comp(v0, v1, v2, C)))
+            sB = np.int64(1 if _comp(v0, v1, v2, B) >= 0 else -1)
+            sC = np.int64(1 if _comp(v0, v1, v2, C) >= 0 else -1)
+            link_lines(v0, v1, v2, dims, ijk, order[A], row_start[A], row_b[A], slab_row[A], last, nxt, prv, rem)
+            pos_p = starts[j, 0]
+            pos_m = starts[j, 1]
+            for x in range(n):
+                dot = v0 * nq[x, 0] + v1 * nq[x, 1] + v2 * nq[x, 2]
+                if dot > 0:
+                    h = _resolve(x, True, v0, v1, v2, nxt, rem, ijk, nq, crease, nb_start, nb_ids, A, B, C,
+                                 a, b, c, sB, sC)
+                    entries[pos_p] = h
+                    pos_p += 1
+                elif dot < 0:
+                    h = _resolve(x, False, -v0, -v1, -v2, prv, rem, ijk, nq, crease, nb_start, nb_ids, A, B, C,
+                                 a, b, c, sB, sC)
+                    entries[pos_m] = h
+                    pos_m += 1
+    return entries
+
+
+def stream_starts(counts):
+    """``(starts (P, 2) int64, total)`` of the streams of a shard from :func:`pair_counts`."""
+    flat = np.asarray(counts, np.int64).reshape(-1)
+    starts = np.concatenate([[0], np.cumsum(flat)[:-1]]) if len(flat) else flat
+    return starts.reshape(-1, 2), int(flat.sum())
