@@ -46,7 +46,7 @@ from workers.voxelize import voxelize
 # an older walk must not be reused.
 VISIBILITY_VERSION = "walk-4"
 # The same for the parallel-lines pass (workers/parallel_lines.py).
-PARALLEL_VERSION = "parallel-2"
+PARALLEL_VERSION = "parallel-3"
 # Parallel method, pairs_per_shard = 0: about this many entries per task
 # (64 MB of int32 before compression), so a task's output fits in memory
 # next to the scene while a shard still takes seconds, not minutes.
@@ -709,6 +709,12 @@ def _lines_sweep(job, vox, vis, wdir, scale, emit, rho, background):
     folder = job.store_path / "visibility" / "lines" / "c"
     codec = _blosc_for(lines)
     decoders = concurrent.futures.ThreadPoolExecutor(max_workers=threads)
+    # Two shard buffers, decoded into in turn (the prefetch fills one while
+    # the gather reads the other) and kept from sweep to sweep: decoding into
+    # fresh memory runs at a quarter of the speed, page faults included.
+    biggest = max((t for _, t in layout), default=0)
+    buffers = [np.empty(biggest, np.int32) for _ in range(2)]
+    tails = [np.empty(chunk, np.int32) for _ in range(2)]
 
     def read(s):
         total = layout[s][1]
@@ -717,18 +723,24 @@ def _lines_sweep(job, vox, vis, wdir, scale, emit, rho, background):
         # Decode the chunk files straight with Blosc, several at once (it
         # releases the GIL): zarr's own read of a row costs about twice the
         # decode, and the sweep decodes the whole store every time.
-        out = np.empty(total, np.int32)
+        out, tail = buffers[s % 2], tails[s % 2]
 
         def one(k):
             raw = (folder / str(s) / str(k)).read_bytes()
             n_k = min(chunk, total - k * chunk)
-            out[k * chunk : k * chunk + n_k] = np.frombuffer(codec.decode(raw), np.int32)[:n_k]
+            if n_k == chunk:
+                codec.decode(raw, out=out[k * chunk : (k + 1) * chunk])
+            else:  # the last chunk of a row is stored whole, padding included
+                codec.decode(raw, out=tail)
+                out[k * chunk : k * chunk + n_k] = tail[:n_k]
 
         list(decoders.map(one, range(-(-total // chunk))))
-        return out
+        return out[:total]
+
+    acc = np.zeros((threads, vox.n, 3))
 
     def sweep(b):
-        acc = np.zeros((threads, vox.n, 3))
+        acc[...] = 0.0
         for s, entries in _prefetched(read, len(shards)):
             p0, p1 = shards[s]
             gather_pairs(entries, vis.pairs, p0, p1, layout[s][0], vox.nq, vis.offsets, wdir, b, background, acc)

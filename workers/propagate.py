@@ -134,13 +134,22 @@ def direction_weights(offsets, solid_angle):
     return solid_angle / np.sqrt((offsets.astype(np.float64) ** 2).sum(axis=1))
 
 
+# Voxels per block of the parallel-lines gather: the block's slice of acc
+# (24 bytes a voxel) and of the normals stay in cache while every pair of the
+# shard passes over it, instead of streaming all of acc through memory once
+# per pair (at N = 10^6, 48 MB of traffic per pair and thread).  Measured at
+# N = 4.5e5 (living room 1/2): 438 M entries/s on 2 threads, 376 unblocked.
+GATHER_BLOCK = 4096
+
+
 @kernel(parallel=True)
 def gather_pairs(entries, pairs, p0, p1, starts, nq, offsets, wdir, b, background, acc):
     """Add one shard of direction pairs to the gather ``acc`` (parallel-lines store).
 
     ``acc[t, x] += sum_v w(x, v) B(I(x, v))`` over the directions of pairs
     ``p0 .. p1-1``, pairs dealt round-robin to ``t = 0 .. T-1`` (one slab of
-    ``acc`` per worker: no two threads add into the same voxel).
+    ``acc`` per worker: no two threads add into the same voxel).  Each worker
+    runs over its pairs block by block of voxels (``GATHER_BLOCK``).
 
     Parameters
     ----------
@@ -155,36 +164,46 @@ def gather_pairs(entries, pairs, p0, p1, starts, nq, offsets, wdir, b, backgroun
     threads = acc.shape[0]
     npairs = p1 - p0
     for t in prange(threads):
-        for j in range(t, npairs, threads):
-            dp = pairs[p0 + j, 0]
-            dm = pairs[p0 + j, 1]
-            v0 = np.int64(offsets[dp, 0])
-            v1 = np.int64(offsets[dp, 1])
-            v2 = np.int64(offsets[dp, 2])
-            wp = wdir[dp]
-            wm = wdir[dm]
-            pos_p = starts[j, 0]
-            pos_m = starts[j, 1]
-            for x in range(n):
-                dot = v0 * nq[x, 0] + v1 * nq[x, 1] + v2 * nq[x, 2]
-                if dot > 0:
-                    y = entries[pos_p]
-                    pos_p += 1
-                    w = dot * wp
-                elif dot < 0:
-                    y = entries[pos_m]
-                    pos_m += 1
-                    w = -dot * wm
-                else:
-                    continue
-                if y >= 0:
-                    acc[t, x, 0] += w * b[y, 0]
-                    acc[t, x, 1] += w * b[y, 1]
-                    acc[t, x, 2] += w * b[y, 2]
-                elif y == MISS:
-                    acc[t, x, 0] += w * background[0]
-                    acc[t, x, 1] += w * background[1]
-                    acc[t, x, 2] += w * background[2]
+        mine = np.arange(t, npairs, threads)
+        pos = np.empty((len(mine), 2), np.int64)
+        for i in range(len(mine)):
+            pos[i, 0] = starts[mine[i], 0]
+            pos[i, 1] = starts[mine[i], 1]
+        for x0 in range(0, n, GATHER_BLOCK):
+            x1 = min(n, x0 + GATHER_BLOCK)
+            for i in range(len(mine)):
+                j = mine[i]
+                dp = pairs[p0 + j, 0]
+                dm = pairs[p0 + j, 1]
+                v0 = np.int64(offsets[dp, 0])
+                v1 = np.int64(offsets[dp, 1])
+                v2 = np.int64(offsets[dp, 2])
+                wp = wdir[dp]
+                wm = wdir[dm]
+                pos_p = pos[i, 0]
+                pos_m = pos[i, 1]
+                for x in range(x0, x1):
+                    dot = v0 * nq[x, 0] + v1 * nq[x, 1] + v2 * nq[x, 2]
+                    if dot > 0:
+                        y = entries[pos_p]
+                        pos_p += 1
+                        w = dot * wp
+                    elif dot < 0:
+                        y = entries[pos_m]
+                        pos_m += 1
+                        w = -dot * wm
+                    else:
+                        continue
+                    if y >= 0:
+                        acc[t, x, 0] += w * b[y, 0]
+                        acc[t, x, 1] += w * b[y, 1]
+                        acc[t, x, 2] += w * b[y, 2]
+                    elif y == MISS:
+                        acc[t, x, 0] += w * background[0]
+                        acc[t, x, 1] += w * background[1]
+                        acc[t, x, 2] += w * background[2]
+                pos[i, 0] = pos_p
+                pos[i, 1] = pos_m
 
 
 @kernel(parallel=True)
