@@ -446,7 +446,14 @@ def _lines_inputs(store_path, key):
     children, depth, dims, ijk, nq, crease, offsets = _task_inputs(store_path, key)
     group = zarr.open_group(store_path, mode="r")
     pairs = np.asarray(group["visibility/pairs"][...])
-    inputs = (neighbour_lists(children, depth, dims, ijk, nq), dims, ijk, nq, crease, offsets, pairs, axis_layouts(ijk, dims))
+    # The pass streams ijk and nq once per direction pair: int16 copies (grid
+    # and normal scale both fit) halve that memory traffic, and the pass is
+    # memory-bound at the paper's scale.
+    small = int(dims.max()) < 2**15
+    ijk_c = ijk.astype(np.int16) if small else ijk
+    nq_c = nq.astype(np.int16)
+    inputs = (neighbour_lists(children, depth, dims, ijk, nq), dims, ijk_c, nq_c, crease, offsets, pairs,
+              axis_layouts(ijk, dims))
     _TASK_INPUTS["lines"] = ((store_path, key), inputs)
     return inputs
 
@@ -738,12 +745,13 @@ def _lines_sweep(job, vox, vis, wdir, scale, emit, rho, background):
         return out[:total]
 
     acc = np.zeros((threads, vox.n, 3))
+    nq = vox.nq.astype(np.int16)  # read once per pair: half the bytes
 
     def sweep(b):
         acc[...] = 0.0
         for s, entries in _prefetched(read, len(shards)):
             p0, p1 = shards[s]
-            gather_pairs(entries, vis.pairs, p0, p1, layout[s][0], vox.nq, vis.offsets, wdir, b, background, acc)
+            gather_pairs(entries, vis.pairs, p0, p1, layout[s][0], nq, vis.offsets, wdir, b, background, acc)
         b_new = np.empty_like(b)
         finish_jacobi(acc, emit, rho, scale, b_new)
         return b_new

@@ -118,12 +118,22 @@ def test_trace_pairs_equals_the_definition(seed):
     assert checked > 50_000
 
 
-def test_thread_count_does_not_change_the_store():
+def test_thread_count_and_narrow_inputs_do_not_change_the_store():
     ijk, nq, crease, ids = random_scene(4)
     offsets, _ = discrete_sphere(5)
     one = trace_all(ijk, nq, crease, ids.shape, offsets, threads=1)[2]
     two = trace_all(ijk, nq, crease, ids.shape, offsets, threads=3)[2]
     assert np.array_equal(one, two)
+    # the stage passes int16 copies of ijk and nq (half the memory traffic)
+    dims = np.array(ids.shape, np.int64)
+    pairs = direction_pairs(offsets)
+    counts = pair_counts(nq.astype(np.int16), offsets, pairs, 0, len(pairs))
+    starts, total = stream_starts(counts)
+    children = build_octree(ijk, depth_for(dims))
+    narrow = trace_pairs(*neighbour_lists(children, depth_for(dims), dims, ijk, nq), dims, ijk.astype(np.int16),
+                         nq.astype(np.int16), crease, offsets, pairs, 0, len(pairs), *axis_layouts(ijk, dims),
+                         starts, total, 2)
+    assert np.array_equal(one, narrow)
 
 
 def test_closed_box_has_no_leaks():

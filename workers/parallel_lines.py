@@ -173,7 +173,7 @@ def link_lines(v0, v1, v2, dims, ijk, order, row_start, row_b, slab_row, last, n
     order, row_start, row_b, slab_row : the layout of the dominant axis (see :func:`axis_layouts`)
     last : (L,) int32 scratch, L >= (dims_A + dims_B + 2) * (dims_A + dims_C + 2)
     nxt, prv : (N,) int32, out: next / previous voxel on the line, -1 at its ends
-    rem : (N, 2) int32, out: ``r1, r2``, the remainders of the two key
+    rem : (N, 2) int8 (or wider), out: ``r1, r2``, the remainders of the two key
         divisions (``0 <= r1 < a + b``), from which :func:`_next_code` walks
         the line cell by cell
     """
@@ -475,7 +475,7 @@ def trace_pairs(nb_start, nb_ids, dims, ijk, nq, crease, offsets, pairs, p0, p1,
         last = np.empty(lines_cap, np.int32)
         nxt = np.empty(n, np.int32)
         prv = np.empty(n, np.int32)
-        rem = np.empty((n, 2), np.int32)
+        rem = np.empty((n, 2), np.int8)  # 0 <= r < a + b <= 2 R: a byte for R <= 63
         for j in range(t, npairs, threads):
             d = pairs[p0 + j, 0]
             v0 = np.int64(offsets[d, 0])
