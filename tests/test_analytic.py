@@ -108,12 +108,13 @@ def run(tmp_path_factory):
     root = tmp_path_factory.mktemp("analytic")
     cases, results = {}, {}
 
-    def go(key, resolution, radius):
+    def go(key, resolution, radius, method="walk"):
         if key not in cases:
             cases[key] = BUILDERS[key](root / key / "meshes")
-        k = (key, resolution, radius)
+        k = (key, resolution, radius, method)
         if k not in results:
-            results[k] = scenes.run_case(cases[key], resolution, radius, root / key / f"res{resolution}-R{radius}")
+            results[k] = scenes.run_case(cases[key], resolution, radius, root / key / f"res{resolution}-R{radius}-{method}",
+                                         method=method)
         return results[k]
 
     return go
@@ -134,6 +135,32 @@ FORM_FACTOR_BOUNDS = [
 def test_form_factor(run, key, resolution, radius, bound):
     r = run(key, resolution, radius)
     assert r.error < bound, f"{r.case} at resolution {resolution}, R {radius}: F {r.measured['F']:.5f}, exact {r.exact['F']:.5f}"
+
+
+# The same cases with parallel-lines visibility (Jacobi sweeps): a line of the family
+# passes up to about a voxel off the voxel's centre, so near-field form factors come out
+# a little higher than the walk's.  Measured (same settings as above).
+PARALLEL_BOUNDS = [
+    ("squares1", 32, 24, 0.02),  # measured 0.97%
+    ("squares05", 48, 16, 0.025),  # measured 1.30%
+    ("squares2", 32, 24, 0.015),  # measured 0.36%
+    ("perpendicular", 32, 16, 0.03),  # measured 2.06%
+    ("discs", 32, 16, 0.05),  # measured 3.94%
+]
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("key, resolution, radius, bound", PARALLEL_BOUNDS, ids=[b[0] for b in PARALLEL_BOUNDS])
+def test_form_factor_parallel_lines(run, key, resolution, radius, bound):
+    r = run(key, resolution, radius, "parallel")
+    assert r.error < bound, f"{r.case} at resolution {resolution}, R {radius}: F {r.measured['F']:.5f}, exact {r.exact['F']:.5f}"
+
+
+@pytest.mark.slow
+def test_sphere_interior_parallel_lines(run):
+    # measured 1.26% at resolution 32, 1.20% at 48 (walk: 1.35%, 1.27%)
+    coarse, fine = run("sphere", 32, 10, "parallel"), run("sphere", 48, 10, "parallel")
+    assert coarse.error < 0.025 and fine.error < 0.025
 
 
 @pytest.mark.slow

@@ -31,8 +31,9 @@ STORED = ROOT / "tests" / "data" / "cornell_reference.npz"
 # end to end, no Mitsuba needed
 
 
-@pytest.fixture(scope="module")
-def cornell_comparison(tmp_path_factory):
+def _default_cornell_against_stored(tmp_path_factory, method):
+    import dataclasses
+
     import pipeline
     from pipeline.config import load_config
     from pipeline.scene import load_scene
@@ -42,6 +43,12 @@ def cornell_comparison(tmp_path_factory):
         pytest.fail(f"{STORED} is missing: {R.REGENERATE_HINT}")
     ref = R.load_reference(STORED)
     config = load_config(CONFIG)
+    if method != "walk":
+        config = dataclasses.replace(
+            config,
+            visibility=dataclasses.replace(config.visibility, method=method),
+            propagation=dataclasses.replace(config.propagation, method="jacobi"),
+        )
     job = tmp_path_factory.mktemp("reference") / "job"
     pipeline.run(config, job, verbose=False)
 
@@ -59,6 +66,16 @@ def cornell_comparison(tmp_path_factory):
     return R.compare(job, ref)
 
 
+@pytest.fixture(scope="module")
+def cornell_comparison(tmp_path_factory):
+    return _default_cornell_against_stored(tmp_path_factory, "walk")
+
+
+@pytest.fixture(scope="module")
+def cornell_parallel_comparison(tmp_path_factory):
+    return _default_cornell_against_stored(tmp_path_factory, "parallel")
+
+
 # Measured at the default settings (resolution 64, R = 20): worst surface mean -7.8% (the floor:
 # block shadows one voxel too wide), per-voxel relative RMSE 31% (edge voxels and the weak G/B
 # channels of the coloured walls).  The issue's targets are not met yet: strict xfail, so the
@@ -70,10 +87,22 @@ TARGETS_NOT_MET = pytest.mark.xfail(strict=True, reason="issue 3 targets not met
 def test_cornell_accuracy_does_not_regress(cornell_comparison):
     report = cornell_comparison
     worst = max(abs(e) for s in report["surfaces"] for e in s["rel_error"])
-    assert worst < 0.09, R.format_report(report)  # measured 7.82%
+    assert worst < 0.09, R.format_report(report)  # measured 6.84% (7.82% before the voxelizer's area/share fix)
     assert report["voxel_rel_rmse"] < 0.34, R.format_report(report)  # measured 31.1%
     light = next(s for s in report["surfaces"] if s["surface"] == "light")
     assert all(abs(e) < 0.01 for e in light["rel_error"])  # the emitter itself: -0.6%
+
+
+@pytest.mark.slow
+def test_cornell_parallel_lines_accuracy_does_not_regress(cornell_parallel_comparison):
+    # the default Cornell job with parallel-lines visibility (Jacobi): measured worst surface
+    # -7.32% (the floor, as with the walk: -6.84%), per-voxel RMSE 34.9% (walk 31.1%)
+    report = cornell_parallel_comparison
+    worst = max(abs(e) for s in report["surfaces"] for e in s["rel_error"])
+    assert worst < 0.09, R.format_report(report)
+    assert report["voxel_rel_rmse"] < 0.38, R.format_report(report)
+    light = next(s for s in report["surfaces"] if s["surface"] == "light")
+    assert all(abs(e) < 0.01 for e in light["rel_error"])
 
 
 @pytest.mark.slow
