@@ -1,10 +1,16 @@
-"""Pick the codec of ``visibility/hits`` by measurement.
+"""Pick the codec of the visibility store by measurement.
 
-Reads the visibility rows of a finished job and, for each candidate codec,
-prints the compression ratio and the single-thread encode and decode
-throughput (MB/s of raw int32).  Usage::
+Reads sample chunks of a finished job's visibility store (the walk's
+``visibility/hits`` rows, or the parallel lines' ``visibility/lines``
+streams) and, for each candidate codec, prints the compression ratio and the
+single-thread encode and decode throughput (MB/s of raw int32).  Decoding is
+timed twice: into a buffer allocated for each chunk (``decode fresh``) and
+into one reused buffer, already faulted in (``decode reused``), as the
+propagation of the parallel store does.  For the parallel store it also
+tries the differences between consecutive entries (``--deltas``; a sampled
+chunk holds a few dozen stream boundaries, each one large difference)::
 
-    python bench/codecs.py JOBDIR [--chunks 8]
+    python bench/codecs.py JOBDIR [--chunks 8] [--deltas]
 """
 
 import platform
@@ -39,27 +45,51 @@ def candidates():
 @click.command()
 @click.argument("job_dir", type=click.Path(exists=True, file_okay=False))
 @click.option("--chunks", default=8, help="number of visibility chunks to sample")
-def main(job_dir, chunks):
+@click.option("--deltas", is_flag=True, help="also the differences between consecutive entries")
+def main(job_dir, chunks, deltas):
     numcodecs.blosc.set_nthreads(1)
-    hits = zarr.open_array(f"{job_dir}/store.zarr", path="visibility/hits", mode="r")
-    rows = hits.chunks[0]
-    n_chunks = -(-hits.shape[0] // rows)
-    pick = np.linspace(0, n_chunks - 1, min(chunks, n_chunks)).astype(int)
-    blocks = [np.ascontiguousarray(hits[c * rows : (c + 1) * rows]) for c in pick]
+    group = zarr.open_group(f"{job_dir}/store.zarr", mode="r")
+    if "visibility/lines" in group:
+        lines = group["visibility/lines"]
+        counts = np.asarray(group["visibility/line_counts"][...], np.int64)
+        pps = int(lines.attrs["pairs_per_shard"])
+        width = lines.chunks[1]
+        # full chunks only: (shard, chunk) pairs inside each shard's used prefix
+        full = [(s, k) for s in range(lines.shape[0])
+                for k in range(int(counts[s * pps : (s + 1) * pps].sum()) // width)]
+        pick = [full[i] for i in np.linspace(0, len(full) - 1, min(chunks, len(full))).astype(int)]
+        blocks = [np.ascontiguousarray(lines[s, k * width : (k + 1) * width]) for s, k in pick]
+        what = f"{len(blocks)} chunks of {lines.chunks} of visibility/lines, store shape {lines.shape}"
+    else:
+        hits = group["visibility/hits"]
+        rows = hits.chunks[0]
+        n_chunks = -(-hits.shape[0] // rows)
+        pick = np.linspace(0, n_chunks - 1, min(chunks, n_chunks)).astype(int)
+        blocks = [np.ascontiguousarray(hits[c * rows : (c + 1) * rows]) for c in pick]
+        what = f"{len(blocks)} chunks of {hits.chunks} of visibility/hits, store shape {hits.shape}"
     raw = sum(b.nbytes for b in blocks)
     print(f"machine: {platform.processor() or platform.machine()}, python {platform.python_version()}, numcodecs {numcodecs.__version__}")
-    print(f"sample: {len(blocks)} chunks of {hits.chunks}, {raw / 1e6:.1f} MB raw int32, store shape {hits.shape}")
-    print(f"{'codec':36s} {'ratio':>6s} {'encode MB/s':>12s} {'decode MB/s':>12s}")
-    for name, codec in candidates().items():
-        t0 = time.perf_counter()
-        enc = [codec.encode(b) for b in blocks]
-        t1 = time.perf_counter()
-        for e, b in zip(enc, blocks):
-            out = np.frombuffer(codec.decode(e), np.int32)
-            assert np.array_equal(out, b.ravel())
-        t2 = time.perf_counter()
-        size = sum(len(e) for e in enc)
-        print(f"{name:36s} {raw / size:6.2f} {raw / 1e6 / (t1 - t0):12.0f} {raw / 1e6 / (t2 - t1):12.0f}")
+    print(f"sample: {what}, {raw / 1e6:.1f} MB raw int32")
+    print(f"{'codec':44s} {'ratio':>6s} {'encode MB/s':>12s} {'decode fresh':>13s} {'decode reused':>14s}")
+    variants = [("", blocks)]
+    if deltas:
+        variants.append(("deltas, ", [np.diff(b.ravel(), prepend=0).astype(np.int32) for b in blocks]))
+    for prefix, data in variants:
+        for name, codec in candidates().items():
+            t0 = time.perf_counter()
+            enc = [codec.encode(b) for b in data]
+            t1 = time.perf_counter()
+            for e, b in zip(enc, data):
+                out = np.frombuffer(codec.decode(e), np.int32)
+                assert np.array_equal(out, b.ravel())
+            t2 = time.perf_counter()
+            out = np.zeros(max(b.nbytes for b in data), np.uint8)  # faulted in once
+            for e, b in zip(enc, data):
+                codec.decode(e, out=out[: b.nbytes])
+            t3 = time.perf_counter()
+            size = sum(len(e) for e in enc)
+            print(f"{prefix + name:44s} {raw / size:6.2f} {raw / 1e6 / (t1 - t0):12.0f} "
+                  f"{raw / 1e6 / (t2 - t1):13.0f} {raw / 1e6 / (t3 - t2):14.0f}")
 
 
 if __name__ == "__main__":

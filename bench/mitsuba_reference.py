@@ -2,6 +2,7 @@
 
     python bench/mitsuba_reference.py JOBDIR [--samples 4096] [--subset K] [--camera front --spp 256]
                                              [--store tests/data/cornell_reference.npz]
+    python bench/mitsuba_reference.py JOBDIR --reference tests/data/cornell_reference.npz   # no Mitsuba needed
 
 Computes Mitsuba's radiosity at every voxel of JOBDIR (``pipeline.reference``:
 one radiancemeter per voxel, looking at the voxel's surface point, all of a
@@ -38,8 +39,16 @@ from pipeline import reference as R  # noqa: E402
 @click.option("--camera", "cameras", multiple=True, help="Camera(s) to render side by side (default: all of the job's).")
 @click.option("--spp", default=256, show_default=True, help="Samples per pixel of the Mitsuba images (0: no images).")
 @click.option("--store", type=click.Path(dir_okay=False, path_type=Path), default=None, help="Write the reference .npz here.")
+@click.option("--reference", "stored", type=click.Path(exists=True, dir_okay=False, path_type=Path), default=None,
+              help="Compare with this stored reference (.npz) instead of rendering one; needs no Mitsuba.")
 @click.option("--json", "json_out", type=click.Path(dir_okay=False, path_type=Path), default=None, help="Write the report as JSON.")
-def main(job_dir, samples, passes, subset, seed, cameras, spp, store, json_out):
+def main(job_dir, samples, passes, subset, seed, cameras, spp, store, stored, json_out):
+    if stored is not None:
+        report = R.compare(job_dir, R.load_reference(stored))
+        click.echo(R.format_report(report))
+        if json_out is not None:
+            json_out.write_text(json.dumps(report, indent=1))
+        return
     try:
         import mitsuba  # noqa: F401
     except ImportError:

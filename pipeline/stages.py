@@ -12,6 +12,7 @@ import concurrent.futures
 import hashlib
 import math
 import os
+import threading
 import time
 from dataclasses import dataclass
 
@@ -226,6 +227,13 @@ def visibility_key(vox: Voxels, radius: float, method: str = "walk") -> str:
     return _digest(version, vox.ijk, vox.nq, vox.crease, tuple(vox.grid.dims), float(radius))
 
 
+def _drop_visibility(group):
+    # a new store of either method replaces whatever visibility arrays the job had
+    for name in ("visibility/hits", "visibility/lines", "visibility/line_counts", "visibility/pairs"):
+        if name in group:
+            del group[name]
+
+
 def shard_ranges(n, shard_voxels):
     return [(s, s * shard_voxels, min(n, (s + 1) * shard_voxels)) for s in range(math.ceil(n / shard_voxels))]
 
@@ -252,9 +260,7 @@ def visibility_stage(config: JobConfig, job: JobDir, vox: Voxels, client, verbos
     if not matches:
         drop_other_visibility_markers(job, key)
         remove_path(job.shard_marker_dir(key))
-        for name in ("visibility/lines", "visibility/line_counts", "visibility/pairs"):
-            if name in group:
-                del group[name]
+        _drop_visibility(group)
         write_array(group, "directions/offset", offsets)
         write_array(group, "directions/solid_angle", solid)
         create_visibility(
@@ -329,14 +335,7 @@ def visibility_task(store_path, marker_dir, key, shard, start, stop, width, thre
 
     from pipeline.stores import atomic_write_json
 
-    if threads is None:
-        try:
-            from distributed import get_worker
-
-            threads = get_worker().state.nthreads
-        except (ImportError, ValueError):
-            threads = os.cpu_count()
-    jit.set_threads(threads)
+    jit.set_threads(_worker_threads() if threads is None else threads)
     t0 = time.perf_counter()
     children, depth, dims, ijk, nq, crease, offsets = _task_inputs(store_path, key)
     hits = trace_rows(children, depth, dims, ijk, nq, crease, offsets, start, stop, width)
@@ -387,9 +386,7 @@ def parallel_visibility_stage(config: JobConfig, job: JobDir, vox: Voxels, clien
     if not matches:
         drop_other_visibility_markers(job, key)
         remove_path(job.shard_marker_dir(key))
-        for name in ("visibility/hits", "visibility/lines", "visibility/line_counts", "visibility/pairs"):
-            if name in group:
-                del group[name]
+        _drop_visibility(group)
         write_array(group, "directions/offset", offsets)
         write_array(group, "directions/solid_angle", solid)
         write_array(group, "visibility/pairs", pairs)
@@ -501,7 +498,8 @@ def _worker_threads():
 
 
 def _fsync_files(paths):
-    # see _fsync_chunks: flush chunk files (and their folders) before a marker vouches for them
+    # flush chunk files (and their folders) before a marker vouches for them (see _fsync_chunks);
+    # paths that do not exist (a store that is not local) are skipped
     dirs = set()
     for path in paths:
         if path.exists():
@@ -529,22 +527,7 @@ def _fsync_chunks(store_path, arr, start, stop):
     if not folder.is_dir():  # not a local store: durability is the store's business
         return
     rows = arr.chunks[0]
-    dirs = set()
-    for c in range(start // rows, -(-stop // rows)):
-        path = folder / str(c) / "0"
-        if path.exists():
-            fd = os.open(path, os.O_RDONLY)
-            try:
-                os.fsync(fd)
-            finally:
-                os.close(fd)
-            dirs.add(path.parent)
-    for d in dirs:
-        fd = os.open(d, os.O_RDONLY)
-        try:
-            os.fsync(fd)
-        finally:
-            os.close(fd)
+    _fsync_files([folder / str(c) / "0" for c in range(start // rows, -(-stop // rows))])
 
 
 # ----------------------------------------------------------------------------
@@ -686,6 +669,19 @@ def _rows_sweep(job, vox, vis, method, wdir, scale, emit, rho, background):
     return sweep, f"{n_chunks} chunks of {chunk} rows"
 
 
+def _read_into_reused(path, local):
+    # a chunk file's bytes, read into this thread's buffer (grown when needed),
+    # not into a fresh bytes object: that would fault in new pages every sweep
+    size = os.path.getsize(path)
+    buf = getattr(local, "buf", None)
+    if buf is None or len(buf) < size:
+        buf = local.buf = bytearray(max(size, 1 << 20))
+    view = memoryview(buf)[:size]
+    with open(path, "rb") as f:
+        f.readinto(view)
+    return view
+
+
 def _blosc_for(arr):
     # numcodecs' Blosc matching a zarr array's only codec, or None if the
     # array is stored any other way (then reads go through zarr)
@@ -722,6 +718,7 @@ def _lines_sweep(job, vox, vis, wdir, scale, emit, rho, background):
     biggest = max((t for _, t in layout), default=0)
     buffers = [np.empty(biggest, np.int32) for _ in range(2)]
     tails = [np.empty(chunk, np.int32) for _ in range(2)]
+    inputs = threading.local()  # each decoder thread's reused buffer of compressed bytes
 
     def read(s):
         total = layout[s][1]
@@ -733,7 +730,7 @@ def _lines_sweep(job, vox, vis, wdir, scale, emit, rho, background):
         out, tail = buffers[s % 2], tails[s % 2]
 
         def one(k):
-            raw = (folder / str(s) / str(k)).read_bytes()
+            raw = _read_into_reused(folder / str(s) / str(k), inputs)
             n_k = min(chunk, total - k * chunk)
             if n_k == chunk:
                 codec.decode(raw, out=out[k * chunk : (k + 1) * chunk])

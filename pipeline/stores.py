@@ -322,9 +322,9 @@ def visibility_rows(group):
         entries = np.asarray(lines[s, : int(counts[p0:p1].sum())], np.int64)
         pos = 0
         for j in range(p0, p1):
-            for k in range(2):
+            dot = dots[:, pairs[j, 0]]
+            for k, xs in enumerate((np.flatnonzero(dot > 0), np.flatnonzero(dot < 0))):
                 d = pairs[j, k]
-                xs = np.flatnonzero(dots[:, pairs[j, 0]] > 0) if k == 0 else np.flatnonzero(dots[:, pairs[j, 0]] < 0)
                 hits = entries[pos : pos + counts[j, k]]
                 pos += counts[j, k]
                 rows[xs, col[xs, d]] = hits

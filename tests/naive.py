@@ -64,6 +64,37 @@ def line_voxels(start, v, count):
         out.append(m)
 
 
+def own_surface(ijk, nq, x, y, v):
+    """The own-surface rule: a line from x along v passes through voxel y.
+
+    It is leaving y's surface (v . n_y > 0), n_y is within 60 degrees of n_x,
+    and y's centre is less than 1.5 voxels above x's tangent plane.
+    """
+    nx, ny = [int(t) for t in nq[x]], [int(t) for t in nq[y]]
+    height = sum((int(ijk[y][k]) - int(ijk[x][k])) * nx[k] for k in range(3))
+    leaving = sum(v[k] * ny[k] for k in range(3)) > 0
+    same = sum(nx[k] * ny[k] for k in range(3)) >= NORMAL_SCALE * NORMAL_SCALE // 2
+    return leaving and same and 2 * height < 3 * NORMAL_SCALE
+
+
+def blocking_neighbour(occupied, ids, ijk, nq, x, v):
+    """The occupied 26-neighbour of x facing direction v most squarely, x itself if none.
+
+    Smallest v . n_y < 0, scan order d0, d1, d2 in -1..1, strict improvement.
+    """
+    dims = occupied.shape
+    p = tuple(int(t) for t in ijk[x])
+    best, best_dot = x, 0
+    for d in product(range(-1, 2), repeat=3):
+        y = tuple(p[k] + d[k] for k in range(3))
+        if not all(0 <= y[k] < dims[k] for k in range(3)) or not occupied[y] or ids[y] == x:
+            continue
+        dot = sum(v[k] * int(nq[ids[y]][k]) for k in range(3))
+        if dot < best_dot:
+            best, best_dot = int(ids[y]), dot
+    return best
+
+
 def first_hit(occupied, ids, ijk, nq, crease, x, v):
     """I(x, v) on a dense grid, walking voxel by voxel with :func:`line_voxels`'s rule.
 
@@ -87,23 +118,12 @@ def first_hit(occupied, ids, ijk, nq, crease, x, v):
         height = sum(rel[b] * nx[b] for b in range(3))
         if not occupied[m]:
             if step == 1 and 2 * height < (0 if crease[x] else -NORMAL_SCALE):
-                best, best_dot = x, 0
-                for d in product(range(-1, 2), repeat=3):
-                    y = tuple(xs[b] + d[b] for b in range(3))
-                    if not all(0 <= y[b] < dims[b] for b in range(3)) or not occupied[y] or ids[y] == x:
-                        continue
-                    dot = sum(v[b] * int(nq[ids[y]][b]) for b in range(3))
-                    if dot < best_dot:
-                        best, best_dot = int(ids[y]), dot
-                return best
+                return blocking_neighbour(occupied, ids, ijk, nq, x, v)
             continue
         y = int(ids[m])
         if y == x:
             continue
-        ny = [int(c) for c in nq[y]]
-        leaving = sum(v[b] * ny[b] for b in range(3)) > 0
-        same = sum(nx[b] * ny[b] for b in range(3)) >= NORMAL_SCALE * NORMAL_SCALE // 2
-        if leaving and same and 2 * height < 3 * NORMAL_SCALE:
+        if own_surface(ijk, nq, x, y, v):
             continue
         return y
 
@@ -183,25 +203,6 @@ def parallel_line_hits(occupied, ids, ijk, nq, crease, v):
                     best = (qr, q)
         return best[1]
 
-    def own(x, y, w):
-        nx, ny = [int(t) for t in nq[x]], [int(t) for t in nq[y]]
-        height = sum((int(ijk[y][k]) - int(ijk[x][k])) * nx[k] for k in range(3))
-        leaving = sum(w[k] * ny[k] for k in range(3)) > 0
-        same = sum(nx[k] * ny[k] for k in range(3)) >= NORMAL_SCALE * NORMAL_SCALE // 2
-        return leaving and same and 2 * height < 3 * NORMAL_SCALE
-
-    def blocker(x, w):
-        p = tuple(int(t) for t in ijk[x])
-        best, best_dot = x, 0
-        for d in product(range(-1, 2), repeat=3):
-            y = tuple(p[k] + d[k] for k in range(3))
-            if not all(0 <= y[k] < dims[k] for k in range(3)) or not occupied[y] or ids[y] == x:
-                continue
-            dot = sum(w[k] * int(nq[ids[y]][k]) for k in range(3))
-            if dot < best_dot:
-                best, best_dot = int(ids[y]), dot
-        return best
-
     def resolve(x, w, forward):
         p = tuple(int(t) for t in ijk[x])
         nx = [int(t) for t in nq[x]]
@@ -215,17 +216,17 @@ def parallel_line_hits(occupied, ids, ijk, nq, crease, v):
             last = key(q)[1]
             inside = all(0 <= q[k] < dims[k] for k in range(3))
             if inside and occupied[q]:
-                if not own(x, int(ids[q]), w):
+                if not own_surface(ijk, nq, x, int(ids[q]), w):
                     return int(ids[q])
                 anchor = q
             elif not searched and 2 * sum((q[k] - p[k]) * nx[k] for k in range(3)) < (0 if crease[x] else -NORMAL_SCALE):
                 searched = True
-                y = blocker(x, w)
+                y = blocking_neighbour(occupied, ids, ijk, nq, x, w)
                 if y != x:
                     return y
         later = [y for r, y in lines[line] if ((r > last) if forward else (r < last))]
         for y in later if forward else later[::-1]:
-            if not own(x, y, w):
+            if not own_surface(ijk, nq, x, y, w):
                 return y
         return -1
 

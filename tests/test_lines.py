@@ -121,14 +121,19 @@ def test_trace_rows_layout():
         assert rows[r, 0] == first_hit(children, depth, dims, ijk, nq, crease, x, *map(np.int64, front[0]))
 
 
-def test_flat_floor_never_sees_itself():
-    # a tilted plane (a staircase of voxels): no line from it may hit it, grazing ones included
+def tilted_plane():
+    """A tilted plane as a staircase of voxels in a 30^3 grid: ijk (Morton order), integer normals."""
     n = np.array([0.3, 1.0, 0.2])
     n /= np.linalg.norm(n)
     pts = [(i, int(np.floor(20 - (0.3 * i + 0.2 * k) + 0.5)), k) for i in range(30) for k in range(30)]
     ijk = np.array(pts, np.int32)
     ijk = ijk[morton_order(ijk)]
-    nq = quantize_normals(np.tile(n, (len(ijk), 1)))
+    return ijk, quantize_normals(np.tile(n, (len(ijk), 1)))
+
+
+def test_flat_floor_never_sees_itself():
+    # a tilted plane (a staircase of voxels): no line from it may hit it, grazing ones included
+    ijk, nq = tilted_plane()
     dims = np.array([30, 30, 30], np.int64)
     depth = depth_for(dims)
     children = build_octree(ijk, depth)

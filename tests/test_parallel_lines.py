@@ -5,16 +5,15 @@ import numpy as np
 import pytest
 
 from tests import naive
-from tests.test_lines import box_shell, random_scene
+from tests.test_lines import box_shell, random_scene, tilted_plane
 from workers.lines import MISS
-from workers.octree import build_octree, depth_for, morton_order
+from workers.octree import build_octree, depth_for
 from workers.parallel_lines import (
-    _frame,
     _move_rem,
     _next_code,
-    _step,
     axis_layouts,
     direction_pairs,
+    line_frame,
     link_lines,
     neighbour_lists,
     pair_counts,
@@ -24,7 +23,14 @@ from workers.parallel_lines import (
 from workers.propagate import direction_weights, finish_jacobi, gather_pairs, jacobi_rows, weight_scales
 from workers.sphere import discrete_sphere
 from workers.visibility import front_counts
-from workers.lines import quantize_normals
+
+
+def grid_step(code, A, B, C, sB, sC):
+    """A forward step code of ``_next_code`` as a grid offset (3,), restated from its definition."""
+    frame = {0: (0, 0, 1), 1: (0, 1, 0), 2: (0, 1, -1), 3: (1, 0, 0)}[int(code)]
+    step = np.zeros(3, np.int64)
+    step[A], step[B], step[C] = frame[0], sB * frame[1], sC * frame[2]
+    return step
 
 
 def trace_all(ijk, nq, crease, dims, offsets, threads=2):
@@ -69,9 +75,7 @@ def test_lines_partition_the_grid_and_every_prefix_is_6_connected(radius):
     nxt, prv, rem = np.empty(n, np.int32), np.empty(n, np.int32), np.empty((n, 2), np.int32)
     for i, _ in direction_pairs(offsets):
         v = offsets[i].astype(np.int64)
-        A, B, C = _frame(*v)
-        sB, sC = (1 if v[B] >= 0 else -1), (1 if v[C] >= 0 else -1)
-        a, b, c = (abs(int(v[k])) for k in (A, B, C))
+        A, B, C, a, b, c, sB, sC = line_frame(*v)
         link_lines(v[0], v[1], v[2], dims, ijk, *(x[A] for x in layout), last, nxt, prv, rem)
         assert (prv[nxt[nxt >= 0]] == np.flatnonzero(nxt >= 0)).all()  # links are mutual
         starts = np.flatnonzero(prv < 0)
@@ -80,7 +84,7 @@ def test_lines_partition_the_grid_and_every_prefix_is_6_connected(radius):
             line, x = [s], s
             while nxt[x] >= 0:
                 code = _next_code(rem[x, 0], rem[x, 1], a, b, c, True)
-                step = np.array(_step(code, True, A, B, C, 1, sB, sC))
+                step = grid_step(code, A, B, C, sB, sC)
                 # the remainders say where the next cell is, both ways
                 back = _move_rem(code, True, rem[x, 0], rem[x, 1], a, b, c)
                 cell = ijk[x] + step
@@ -148,12 +152,7 @@ def test_closed_box_has_no_leaks():
 
 
 def test_tilted_plane_never_sees_itself():
-    n = np.array([0.3, 1.0, 0.2])
-    n /= np.linalg.norm(n)
-    pts = [(i, int(np.floor(20 - (0.3 * i + 0.2 * k) + 0.5)), k) for i in range(30) for k in range(30)]
-    ijk = np.array(pts, np.int32)
-    ijk = ijk[morton_order(ijk)]
-    nq = quantize_normals(np.tile(n, (len(ijk), 1)))
+    ijk, nq = tilted_plane()
     offsets, _ = discrete_sphere(12)
     _, counts, _, got = trace_all(ijk, nq, np.zeros(len(ijk), np.int8), (30, 30, 30), offsets)
     # the back side (v . n < 0) is not the plane's to see either: only misses

@@ -24,6 +24,7 @@ from pipeline import reference as R
 
 ROOT = Path(__file__).resolve().parents[1]
 CONFIG = ROOT / "configs" / "cornell_box" / "cornell_box.toml"
+CONFIG_PARALLEL = ROOT / "configs" / "cornell_box" / "cornell_box_parallel.toml"
 STORED = ROOT / "tests" / "data" / "cornell_reference.npz"
 
 
@@ -31,9 +32,7 @@ STORED = ROOT / "tests" / "data" / "cornell_reference.npz"
 # end to end, no Mitsuba needed
 
 
-def _default_cornell_against_stored(tmp_path_factory, method):
-    import dataclasses
-
+def _default_cornell_against_stored(tmp_path_factory, config_path):
     import pipeline
     from pipeline.config import load_config
     from pipeline.scene import load_scene
@@ -42,13 +41,7 @@ def _default_cornell_against_stored(tmp_path_factory, method):
     if not STORED.is_file():
         pytest.fail(f"{STORED} is missing: {R.REGENERATE_HINT}")
     ref = R.load_reference(STORED)
-    config = load_config(CONFIG)
-    if method != "walk":
-        config = dataclasses.replace(
-            config,
-            visibility=dataclasses.replace(config.visibility, method=method),
-            propagation=dataclasses.replace(config.propagation, method="jacobi"),
-        )
+    config = load_config(config_path)
     job = tmp_path_factory.mktemp("reference") / "job"
     pipeline.run(config, job, verbose=False)
 
@@ -68,12 +61,13 @@ def _default_cornell_against_stored(tmp_path_factory, method):
 
 @pytest.fixture(scope="module")
 def cornell_comparison(tmp_path_factory):
-    return _default_cornell_against_stored(tmp_path_factory, "walk")
+    return _default_cornell_against_stored(tmp_path_factory, CONFIG)
 
 
 @pytest.fixture(scope="module")
 def cornell_parallel_comparison(tmp_path_factory):
-    return _default_cornell_against_stored(tmp_path_factory, "parallel")
+    # the shipped twin of the default config; the scene-hash check below keeps the two in step
+    return _default_cornell_against_stored(tmp_path_factory, CONFIG_PARALLEL)
 
 
 # Measured at the default settings (resolution 64, R = 20): worst surface mean -7.8% (the floor:

@@ -123,6 +123,20 @@ def _blocking_neighbour(children, depth, dims, nq, x, x0, x1, x2, v0, v1, v2):
 
 
 @kernel(inline="always")
+def own_surface(y, v0, v1, v2, n0, n1, n2, x0, x1, x2, ijk, nq):
+    """True when a line from x (centre x0..x2, integer normal n0..n2) along v passes through voxel y.
+
+    The own-surface rule of the module docstring: the line is leaving y's
+    surface, y's normal is within 60 degrees of x's, and y's centre is less
+    than 1.5 voxels above x's tangent plane.  Shared with the parallel lines.
+    """
+    leaving = v0 * nq[y, 0] + v1 * nq[y, 1] + v2 * nq[y, 2] > 0
+    same = n0 * nq[y, 0] + n1 * nq[y, 1] + n2 * nq[y, 2] >= _SAME_SURFACE_DOT
+    height2 = 2 * ((ijk[y, 0] - x0) * n0 + (ijk[y, 1] - x1) * n1 + (ijk[y, 2] - x2) * n2)
+    return leaving and same and height2 < _SLAB_TWICE
+
+
+@kernel(inline="always")
 def first_hit(children, depth, dims, ijk, nq, crease, x, v0, v1, v2):
     """I(x, v): id of the first voxel met by the discrete line from voxel ``x`` along ``v``.
 
@@ -170,11 +184,7 @@ def first_hit(children, depth, dims, ijk, nq, crease, x, v0, v1, v2):
             if leaf == EMPTY and behind < (0 if crease[x] else -NORMAL_SCALE):
                 return _blocking_neighbour(children, depth, dims, nq, x, x0, x1, x2, v0, v1, v2)
         if leaf != EMPTY and leaf != x:
-            # own surface?  see the module docstring
-            leaving = v0 * nq[leaf, 0] + v1 * nq[leaf, 1] + v2 * nq[leaf, 2] > 0
-            same = n0 * nq[leaf, 0] + n1 * nq[leaf, 1] + n2 * nq[leaf, 2] >= _SAME_SURFACE_DOT
-            height2 = 2 * ((m0 - x0) * n0 + (m1 - x1) * n1 + (m2 - x2) * n2)
-            if not (leaving and same and height2 < _SLAB_TWICE):
+            if not own_surface(leaf, v0, v1, v2, n0, n1, n2, x0, x1, x2, ijk, nq):
                 return leaf
         # distance, along v, from the start to the far side of the current cube
         h0 = (l0 + size - 1 - x0) if v0 > 0 else (x0 - l0)

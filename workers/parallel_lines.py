@@ -45,7 +45,7 @@ import numpy as np
 from numba import prange
 
 from workers.jit import kernel
-from workers.lines import _SAME_SURFACE_DOT, _SLAB_TWICE, MISS, NORMAL_SCALE
+from workers.lines import MISS, NORMAL_SCALE, own_surface
 from workers.octree import EMPTY, locate
 
 
@@ -138,28 +138,15 @@ def _comp(v0, v1, v2, axis):
 
 
 @kernel(inline="always")
-def _step(code, forward, A, B, C, sA, sB, sC):
-    # Offset (grid coordinates) from a cell to the next (forward) or previous
-    # cell of its line, from the step code of the linking pass (transformed
-    # coordinates: 0 = C, 1 = B, 2 = B - C, 3 = A; negated backwards).
-    dA = 0
-    dB = 0
-    dC = 0
-    if code == 0:
-        dC = 1
-    elif code == 1:
-        dB = 1
-    elif code == 2:
-        dB = 1
-        dC = -1
-    else:
-        dA = 1
-    if not forward:
-        dA, dB, dC = -dA, -dB, -dC
-    e0 = sA * dA if A == 0 else (sB * dB if B == 0 else sC * dC)
-    e1 = sA * dA if A == 1 else (sB * dB if B == 1 else sC * dC)
-    e2 = sA * dA if A == 2 else (sB * dB if B == 2 else sC * dC)
-    return e0, e1, e2
+def line_frame(v0, v1, v2):
+    """The frame of direction v's lines: axes ``A, B, C``, magnitudes ``a >= b, c`` and signs ``sB, sC``."""
+    A, B, C = _frame(v0, v1, v2)
+    a = np.int64(abs(_comp(v0, v1, v2, A)))
+    b = np.int64(abs(_comp(v0, v1, v2, B)))
+    c = np.int64(abs(_comp(v0, v1, v2, C)))
+    sB = np.int64(1 if _comp(v0, v1, v2, B) >= 0 else -1)
+    sC = np.int64(1 if _comp(v0, v1, v2, C) >= 0 else -1)
+    return A, B, C, a, b, c, sB, sC
 
 
 @kernel
@@ -177,12 +164,7 @@ def link_lines(v0, v1, v2, dims, ijk, order, row_start, row_b, slab_row, last, n
         divisions (``0 <= r1 < a + b``), from which :func:`_next_code` walks
         the line cell by cell
     """
-    A, B, C = _frame(v0, v1, v2)
-    a = np.int64(abs(_comp(v0, v1, v2, A)))
-    b = np.int64(abs(_comp(v0, v1, v2, B)))
-    c = np.int64(abs(_comp(v0, v1, v2, C)))
-    sB = np.int64(1 if _comp(v0, v1, v2, B) >= 0 else -1)
-    sC = np.int64(1 if _comp(v0, v1, v2, C) >= 0 else -1)
+    A, B, C, a, b, c, sB, sC = line_frame(v0, v1, v2)
     w1 = a + b
     w2 = a + c
     dA = dims[A]
@@ -232,8 +214,9 @@ def link_lines(v0, v1, v2, dims, ijk, order, row_start, row_b, slab_row, last, n
 
 @kernel(inline="always")
 def _next_code(r1, r2, a, b, c, forward):
-    # Step code (see _step) from a cell of a line to the next (forward) or
-    # previous cell, from the cell's key remainders.  Forward: u_C + 1 if it
+    # Step code from a cell of a line to the next (forward) or previous cell,
+    # in the line's frame: 0 = +C, 1 = +B, 2 = +B - C, 3 = +A (negated
+    # backwards), from the cell's key remainders.  Forward: u_C + 1 if it
     # is still on this slab's run; else the next row's first u_C; else the
     # next slab, whose runs start where this slab's end (standard lines).
     if forward:
@@ -316,7 +299,7 @@ def _resolve(x, forward, v0, v1, v2, link, rem, ijk, nq, crease, nb_start, nb_id
         if abs(dA - pA) > 1 or abs(dB - pB) > 1 or abs(dC - pC) > 1:
             break
         if y >= 0 and dA == yA and dB == yB and dC == yC:
-            if not _own_surface(y, v0, v1, v2, n0, n1, n2, x0, x1, x2, ijk, nq):
+            if not own_surface(y, v0, v1, v2, n0, n1, n2, x0, x1, x2, ijk, nq):
                 return y
             y = link[y]
             yA, yB, yC = _frame_offset(y, ijk, x0, x1, x2, A, B, C, sB, sC)
@@ -329,7 +312,7 @@ def _resolve(x, forward, v0, v1, v2, link, rem, ijk, nq, crease, nb_start, nb_id
             if blocker >= 0:
                 return blocker
     while y >= 0:
-        if not _own_surface(y, v0, v1, v2, n0, n1, n2, x0, x1, x2, ijk, nq):
+        if not own_surface(y, v0, v1, v2, n0, n1, n2, x0, x1, x2, ijk, nq):
             return y
         y = link[y]
     return MISS
@@ -414,16 +397,6 @@ def _neighbour(children, depth, dims, ijk, nq, x, d):
     return leaf
 
 
-@kernel(inline="always")
-def _own_surface(y, v0, v1, v2, n0, n1, n2, x0, x1, x2, ijk, nq):
-    # the walk's own-surface rule (workers.lines): leaving y's surface, normal
-    # within 60 degrees of x's, centre less than 1.5 voxels above x's tangent plane
-    leaving = v0 * nq[y, 0] + v1 * nq[y, 1] + v2 * nq[y, 2] > 0
-    same = n0 * nq[y, 0] + n1 * nq[y, 1] + n2 * nq[y, 2] >= _SAME_SURFACE_DOT
-    height2 = 2 * ((ijk[y, 0] - x0) * n0 + (ijk[y, 1] - x1) * n1 + (ijk[y, 2] - x2) * n2)
-    return leaving and same and height2 < _SLAB_TWICE
-
-
 @kernel(parallel=True)
 def pair_counts(nq, offsets, pairs, p0, p1):
     """Entries of each direction of pairs ``p0 .. p1-1``: ``(P, 2) int64``, front voxels of v and of -v."""
@@ -481,12 +454,7 @@ def trace_pairs(nb_start, nb_ids, dims, ijk, nq, crease, offsets, pairs, p0, p1,
             v0 = np.int64(offsets[d, 0])
             v1 = np.int64(offsets[d, 1])
             v2 = np.int64(offsets[d, 2])
-            A, B, C = _frame(v0, v1, v2)
-            a = np.int64(abs(_comp(v0, v1, v2, A)))
-            b = np.int64(abs(_comp(v0, v1, v2, B)))
-            c = np.int64(abs(_comp(v0, v1, v2, C)))
-            sB = np.int64(1 if _comp(v0, v1, v2, B) >= 0 else -1)
-            sC = np.int64(1 if _comp(v0, v1, v2, C) >= 0 else -1)
+            A, B, C, a, b, c, sB, sC = line_frame(v0, v1, v2)
             link_lines(v0, v1, v2, dims, ijk, order[A], row_start[A], row_b[A], slab_row[A], last, nxt, prv, rem)
             pos_p = starts[j, 0]
             pos_m = starts[j, 1]

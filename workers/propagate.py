@@ -137,8 +137,7 @@ def direction_weights(offsets, solid_angle):
 # Voxels per block of the parallel-lines gather: the block's slice of acc
 # (24 bytes a voxel) and of the normals stay in cache while every pair of the
 # shard passes over it, instead of streaming all of acc through memory once
-# per pair (at N = 10^6, 48 MB of traffic per pair and thread).  Measured at
-# N = 4.5e5 (living room 1/2): 438 M entries/s on 2 threads, 376 unblocked.
+# per pair (at N = 10^6, 48 MB of traffic per pair and thread).
 GATHER_BLOCK = 4096
 
 

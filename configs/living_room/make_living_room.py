@@ -55,6 +55,8 @@ import click
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
+sys.path.insert(1, str(Path(__file__).resolve().parents[2]))  # the project, for workers.grid
+from workers.grid import grid_for_bounds  # noqa: E402  (the pipeline's own grid rule)
 from room_shapes import (  # noqa: E402  (the sibling module, found through the line above)
     DECIMALS,
     box,
@@ -688,17 +690,11 @@ def config_name(scale: Fraction) -> str:
 
 
 def grid_for(bmin, bmax, scale: Fraction) -> tuple[int, float, tuple[int, int, int]]:
-    """Resolution, voxel size and grid dims for ``scale``, as the pipeline will compute them.
-
-    The dims repeat ``workers.grid.grid_for_bounds``: half a voxel and one
-    padding voxel on each side.
-    """
+    """Resolution, voxel size and grid dims for ``scale``, as the pipeline will compute them."""
     extent = float(np.max(bmax - bmin))
     resolution = int(round(extent * math.sqrt(scale) / H_SCALE_1))
-    h = extent / resolution
-    origin = bmin - 1.5 * h
-    dims = tuple(int(d) for d in np.floor((bmax - origin) / h).astype(np.int64) + 2)
-    return resolution, h, dims
+    grid = grid_for_bounds(bmin, bmax, resolution)
+    return resolution, grid.h, grid.dims
 
 
 CAMERAS = """\
