@@ -11,7 +11,7 @@ Keys (all documented in README.md, section "Configuration"):
 ``[scene]``            ``background = [r, g, b]`` exitance seen by lines that leave the grid
 ``[voxelization]``     ``resolution`` (voxels along the longest side of the scene bounds)
 ``[visibility]``       ``radius`` (R), ``method``, ``shard_voxels``, ``chunk_voxels``, ``pairs_per_shard``, ``chunk_entries``
-``[propagation]``      ``method``, ``max_iterations``, ``tolerance``, ``normalize_weights``, ``extrapolate``
+``[propagation]``      ``method``, ``max_iterations``, ``tolerance``, ``normalize_weights``, ``extrapolate``, ``anderson``
 ``[[cameras]]``        ``name``, ``position``, ``look_at``, ``up``, ``fov``, ``width``, ``height``
 ``[cluster]``          ``workers``, ``scheduler``
 """
@@ -93,6 +93,9 @@ class PropagationSpec:
     tolerance: float = 1e-3
     normalize_weights: bool = True
     extrapolate: bool = True
+    # depth m of Anderson mixing (workers.accelerate.anderson_mix); 0: off.
+    # When on it replaces the extrapolation.
+    anderson: int = 0
 
 
 @dataclass(frozen=True)
@@ -294,6 +297,7 @@ def parse_config(raw: dict, source: Path) -> JobConfig:
         tolerance=r.number("tolerance", PropagationSpec.tolerance, lo=0.0, lo_open=True),
         normalize_weights=r.boolean("normalize_weights", PropagationSpec.normalize_weights),
         extrapolate=r.boolean("extrapolate", PropagationSpec.extrapolate),
+        anderson=r.number("anderson", PropagationSpec.anderson, integer=True, lo=0, hi=8),
     )
     if prop.method == "gauss-seidel" and vis.method == "parallel":
         r.fail("method", '"gauss-seidel" needs [visibility] method = "walk" (rows of one voxel); use "jacobi"')
@@ -371,6 +375,7 @@ def dump_config(config: JobConfig) -> str:
         f"tolerance = {p.tolerance!r}",
         f"normalize_weights = {'true' if p.normalize_weights else 'false'}",
         f"extrapolate = {'true' if p.extrapolate else 'false'}",
+        f"anderson = {p.anderson}",
         "",
     ]
     for c in config.cameras:

@@ -37,7 +37,7 @@ from workers import jit
 from workers.grid import Grid, grid_for_bounds
 from workers.lines import NORMAL_SCALE, quantize_normals
 from workers.octree import build_octree, depth_for, morton_order
-from workers.accelerate import extrapolate, ratio_bounds, remaining_error
+from workers.accelerate import anderson_mix, extrapolate, ratio_bounds, remaining_error
 from workers.propagate import direction_weights, gauss_seidel_rows, jacobi_rows, weight_scales
 from workers.sphere import discrete_sphere
 from workers.visibility import front_counts, trace_rows
@@ -546,7 +546,7 @@ def propagation_key(vox: Voxels, vis: Visibility, config: JobConfig) -> str:
     p = config.propagation
     return _digest(
         vis.key, vox.material, vox.reflectance, vox.exitance, vox.emission_weight, config.scene.background, p.method,
-        p.normalize_weights, p.extrapolate,
+        p.normalize_weights, p.extrapolate, *([("anderson", p.anderson)] if p.anderson else []),
     )
 
 
@@ -575,12 +575,15 @@ def propagation_stage(config: JobConfig, job: JobDir, vox: Voxels, vis: Visibili
         sweep, what = _lines_sweep(job, vox, vis, wdir, scale, emit, rho, background)
     else:
         sweep, what = _rows_sweep(job, vox, vis, p.method, wdir, scale, emit, rho, background)
+    accel = f", Anderson mixing of depth {p.anderson}" if p.anderson else (", extrapolating" if p.extrapolate else "")
     say(
         f"propagate    {p.method}, {what} per sweep, contraction <= {q:.4f}, "
-        f"stop when the error bound < {p.tolerance:g}" + (", extrapolating" if p.extrapolate else ""),
+        f"stop when the error bound < {p.tolerance:g}" + accel,
         verbose,
     )
     job.set_status(stage="propagate")
+    if p.anderson:
+        return _anderson_loop(config, job, sweep, key, q, b, it0, start[1] if start else {}, history, verbose)
 
     converged = bool(history and history[-1]["bound"] < p.tolerance)
     it = it0
@@ -624,6 +627,11 @@ def propagation_stage(config: JobConfig, job: JobDir, vox: Voxels, vis: Visibili
         )
         converged = bound < p.tolerance
 
+    return _finish_propagation(config, job, key, b, it, history, it0, converged, verbose)
+
+
+def _finish_propagation(config, job, key, b, it, history, it0, converged, verbose=True):
+    p = config.propagation
     group = job.open_store()
     arr = write_array(group, "radiosity/B", b.astype(np.float32))
     arr.attrs.update(
@@ -632,6 +640,62 @@ def propagation_stage(config: JobConfig, job: JobDir, vox: Voxels, vis: Visibili
     if not converged:
         say(f"propagate    stopped at max_iterations={p.max_iterations} with error bound {history[-1]['bound']:.3e}", verbose)
     return Radiosity(b, it, history, it0)
+
+
+def _anderson_loop(config, job, sweep, key, q, b, it0, state, history, verbose):
+    """The propagation loop with Anderson mixing (``[propagation] anderson = m``).
+
+    Each sweep maps the mixed iterate x to S(x); the error bound is the
+    contraction bound on S(x), ``q/(1-q) |S(x) - x|``, so the stopping rule
+    stays honest, and the answer written is S(x) itself, never a mixture.
+    The last m + 1 iterates and residuals go into every checkpoint with the
+    next iterate and the last S(x), so a resumed job continues exactly as an
+    uninterrupted one would.
+    """
+    p = config.propagation
+    n = len(b)
+    depth = 0
+    while f"x{depth}" in state:
+        depth += 1
+    xs = [state[f"x{i}"] for i in range(depth)]
+    fs = [state[f"f{i}"] for i in range(depth)]
+    converged = bool(history and history[-1]["bound"] < p.tolerance)
+    last = state.get("last", b)  # S(x) of the last sweep: what the job writes
+    it = it0
+    while it < p.max_iterations and not converged:
+        t0 = time.perf_counter()
+        g = last = sweep(b)
+        it += 1
+        f = g - b
+        top = float(np.abs(g).max()) if n else 0.0
+        change = float(np.abs(f).max()) if n else 0.0
+        rel = change / top if top > 0 else 0.0
+        bound = rel * q / (1.0 - q) if q < 1.0 else float("inf")
+        # restart the mixing when the residual grew: the history no longer
+        # describes the map near the iterate
+        if fs and change > float(np.abs(fs[-1]).max()):
+            xs, fs = [], []
+        xs, fs = (xs + [b])[-(p.anderson + 1):], (fs + [f])[-(p.anderson + 1):]
+        converged = bound < p.tolerance
+        b = g if converged else anderson_mix(xs, fs)
+        history.append(
+            {"iteration": it, "change": rel, "bound": bound, "ratio_lo": None, "ratio_hi": None,
+             "extrapolated": False, "mixed": len(xs) - 1, "monotone": bool(n == 0 or f.min() >= -1e-13 * top),
+             "seconds": time.perf_counter() - t0}
+        )
+        arrays = {"b": b}
+        if not converged:
+            arrays["last"] = g
+            arrays.update({f"x{i}": x for i, x in enumerate(xs)})
+            arrays.update({f"f{i}": v for i, v in enumerate(fs)})
+        save_checkpoint(job, key, it, arrays, history)
+        job.set_status(stage="propagate", iteration=it, residual=rel, error_bound=bound)
+        say(
+            f"propagate    sweep {it:4d}  residual {rel:.3e}  error bound {bound:.3e}  mixing {len(xs) - 1}"
+            f"  {history[-1]['seconds']:.2f}s",
+            verbose,
+        )
+    return _finish_propagation(config, job, key, last, it, history, it0, converged, verbose)
 
 
 def _prefetched(read, count):

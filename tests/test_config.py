@@ -43,6 +43,8 @@ reflectance = [0.5, 0.5, 0.5]
         ("[materials.hot]\nreflectance = [0.5, 1.0, 0.5]\n", "[materials.hot] reflectance"),
         ("[materials.hot]\nreflectance = [0.5, 0.5, 0.5]\nexitance = [1, -1, 0]\n", "[materials.hot] exitance"),
         ("[typo]\n", "unknown top-level key 'typo'"),
+        ("[propagation]\nanderson = -1\n", "[propagation] anderson: must be >= 0"),
+        ("[propagation]\nanderson = 2.5\n", "[propagation] anderson: must be an integer"),
     ],
 )
 def test_errors_name_file_and_key(tmp_path, extra, where):

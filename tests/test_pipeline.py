@@ -271,3 +271,27 @@ def test_propagation_memory_grows_with_n_not_with_the_store(tmp_path):
     print(f"propagation+render peak {peak / 1e6:.1f} MB traced, visibility store {raw / 1e6:.1f} MB raw")
     assert peak < 0.35 * raw, (peak, raw)
     assert raw > 5 * first.voxels * 3 * 8  # the check means something: N*|S_R| >> N
+
+
+def test_anderson_mixing_resumes_exactly(tmp_path):
+    # a job stopped after a few sweeps (the checkpoint is all a kill leaves)
+    # and run again continues the mixing where it was: the same B, bit for
+    # bit, as a job never stopped, and within the tolerance of the extrapolated one
+    text = cornell_config(tmp_path, "aa.toml").read_text().replace('"gauss-seidel"', '"jacobi"')
+    text = text.replace("[propagation]", "[propagation]\nanderson = 3")
+    assert "anderson = 3" in text
+    path = tmp_path / "aa.toml"
+    path.write_text(text)
+    stopped = tmp_path / "stopped"
+    short = tmp_path / "short.toml"
+    short.write_text(text.replace("max_iterations = 100", "max_iterations = 3"))
+    first = pipeline.run(short, stopped, verbose=False)
+    assert first.iterations == 3 and not first.converged
+    resumed = pipeline.run(path, stopped, verbose=False)
+    clean = pipeline.run(path, tmp_path / "clean", verbose=False)
+    assert resumed.converged and resumed.iterations == clean.iterations > 3
+    assert np.array_equal(store(stopped)["radiosity/B"][...], store(clean.job_dir)["radiosity/B"][...])
+    plain = pipeline.run(cornell_config(tmp_path, "plain.toml"), tmp_path / "plain", verbose=False)
+    b_aa = store(clean.job_dir)["radiosity/B"][...].astype(np.float64)
+    b_plain = store(plain.job_dir)["radiosity/B"][...].astype(np.float64)
+    assert np.abs(b_aa - b_plain).max() / b_plain.max() < 2e-4

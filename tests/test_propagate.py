@@ -107,3 +107,36 @@ def test_chunk_invariance(box, method):
     one = solve(hits, nq, offsets, solid, emit, rho, 6, method)
     for chunk in (7, 100, 512):
         assert np.array_equal(one, solve(hits, nq, offsets, solid, emit, rho, 6, method, chunk=chunk))
+
+
+def test_anderson_mixing_reaches_the_same_fixed_point_in_fewer_sweeps():
+    # a linear contraction with several slow modes (what defeats the one-mode
+    # extrapolation): Anderson mixing must find the very same fixed point,
+    # and much sooner than the plain iteration
+    from workers.accelerate import anderson_mix
+
+    rng = np.random.default_rng(3)
+    n = 300
+    g = rng.random((n, n))
+    g *= 0.95 / np.abs(np.linalg.eigvals(g)).max()
+    c = rng.random((n, 3))
+    exact = np.linalg.solve(np.eye(n) - g, c)
+
+    def sweeps_to(tol, depth):
+        x, xs, fs = c.copy(), [], []
+        for k in range(1, 2000):
+            f = c + g @ x - x
+            if np.abs(f).max() < tol:
+                return k, x + f
+            if depth:
+                xs, fs = (xs + [x])[-(depth + 1):], (fs + [f])[-(depth + 1):]
+                x = anderson_mix(xs, fs)
+            else:
+                x = x + f
+        raise AssertionError("no convergence")
+
+    plain, x_plain = sweeps_to(1e-10, 0)
+    mixed, x_mixed = sweeps_to(1e-10, 3)
+    assert np.abs(x_mixed - exact).max() < 1e-8 and np.abs(x_plain - exact).max() < 1e-8
+    print(f"to 1e-10: {plain} plain sweeps, {mixed} with Anderson(3)")
+    assert mixed < plain / 3

@@ -236,3 +236,19 @@ def test_thin_double_sided_wall_does_not_leak(tmp_path):
     b = g["radiosity/B"][...]
     dark = pos[:, 0] > 1.05
     assert b[dark].max() == 0.0
+
+
+@pytest.mark.parametrize("visibility", ["walk", "parallel"])
+def test_anderson_mixing_furnace(furnace_dir, tmp_path, visibility):
+    # rho = 0.999 in the closed box with Anderson mixing instead of the
+    # extrapolation: the same answer within the 0.5%, in a few sweeps
+    rho = 0.999
+    mats = {"wall": {"reflectance": [rho, rho / 2, rho], "exitance": [1.0, 2.0, 0.0]}}
+    result, g, history = job(tmp_path, [{"mesh": str(furnace_dir / "box.obj"), "material": "wall"}], mats,
+                             visibility=visibility, method="jacobi", anderson=3)
+    b = g["radiosity/B"][...].astype(np.float64)
+    exact = np.array([1.0, 2.0, 0.0]) / (1 - np.array([rho, rho / 2, rho]))
+    assert np.isfinite(b).all() and (b[:, 2] == 0).all()
+    assert np.abs(b[:, :2] / exact[:2] - 1).max() < 5e-3
+    print(f"anderson furnace {visibility}: {result.iterations} sweeps, max error {np.abs(b[:, :2] / exact[:2] - 1).max():.2e}")
+    assert result.converged and result.iterations <= 40

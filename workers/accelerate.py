@@ -61,3 +61,44 @@ def remaining_error(delta, lo_used, hi):
         return float("inf")
     c = hi / (1.0 - hi) - (lo_used / (1.0 - lo_used) if 0.0 < lo_used < 1.0 else 0.0)
     return float(np.abs(delta).max()) * max(c, 0.0)
+
+
+def anderson_mix(xs, fs):
+    """Anderson mixing: the next iterate from the last m + 1 iterates and their residuals.
+
+    For a fixed-point map S, with ``x_i`` the iterates and ``f_i = S(x_i) - x_i``
+    their residuals, each channel k gets the coefficients
+
+        gamma = argmin || f_m - dF gamma ||_2,   dF = [f_1 - f_0, ..., f_m - f_{m-1}]
+
+    and the next iterate ``S(x_m) - dG gamma`` with ``dG`` the differences of
+    ``S(x_i) = x_i + f_i``.  For a linear map this is GMRES on ``(I - G) x = c``
+    restarted every m + 1 sweeps, so it converges in fewer sweeps than the
+    plain iteration wherever the slow modes are more than one (the living
+    room: a rate of about 0.6 a sweep with several modes near it, where the
+    one-mode extrapolation above finds ``lo`` near 0).  The fixed point is
+    unchanged; monotonicity is not kept.
+
+    Parameters
+    ----------
+    xs, fs : lists of (N, 3) float64, oldest first, same length (>= 1)
+
+    Returns
+    -------
+    (N, 3) float64, the next iterate.
+    """
+    g = xs[-1] + fs[-1]
+    if len(xs) < 2:
+        return g
+    out = g.copy()
+    for k in range(g.shape[1]):
+        dF = np.stack([fs[i + 1][:, k] - fs[i][:, k] for i in range(len(fs) - 1)], axis=1)
+        dG = np.stack([xs[i + 1][:, k] + fs[i + 1][:, k] - xs[i][:, k] - fs[i][:, k] for i in range(len(fs) - 1)], axis=1)
+        # the small normal equations, solved with a pseudo-inverse: columns of
+        # dF become dependent as the iteration converges (or a channel is dark)
+        gram = dF.T @ dF
+        if not np.any(gram):
+            continue
+        gamma = np.linalg.pinv(gram, rcond=1e-12, hermitian=True) @ (dF.T @ fs[-1][:, k])
+        out[:, k] -= dG @ gamma
+    return out

@@ -771,6 +771,10 @@ method = "jacobi"
 max_iterations = 200
 # Stop once the bound on the remaining relative error of B falls below this.
 tolerance = 1e-4
+# Anderson mixing of the last 3 sweeps instead of the one-mode extrapolation:
+# the room converges at about 0.6 a sweep with several modes near that rate,
+# and mixing reaches the tolerance in 10 sweeps instead of 14 at scale 1/8.
+anderson = 3
 
 {CAMERAS}"""
     path.write_text(text)
