@@ -134,13 +134,6 @@ def direction_weights(offsets, solid_angle):
     return solid_angle / np.sqrt((offsets.astype(np.float64) ** 2).sum(axis=1))
 
 
-# Voxels per block of the parallel-lines gather: the block's slice of acc
-# (24 bytes a voxel) and of the normals stay in cache while every pair of the
-# shard passes over it, instead of streaming all of acc through memory once
-# per pair (at N = 10^6, 48 MB of traffic per pair and thread).
-GATHER_BLOCK = 4096
-
-
 @kernel(parallel=True)
 def gather_pairs(entries, pairs, p0, p1, starts, nq, offsets, wdir, b, background, acc):
     """Add one shard of direction pairs to the gather ``acc`` (parallel-lines store).
@@ -148,7 +141,10 @@ def gather_pairs(entries, pairs, p0, p1, starts, nq, offsets, wdir, b, backgroun
     ``acc[t, x] += sum_v w(x, v) B(I(x, v))`` over the directions of pairs
     ``p0 .. p1-1``, pairs dealt round-robin to ``t = 0 .. T-1`` (one slab of
     ``acc`` per worker: no two threads add into the same voxel).  Each worker
-    runs over its pairs block by block of voxels (``GATHER_BLOCK``).
+    runs over the voxels once and, for each voxel, over its pairs, reading
+    each pair's two streams in step: the voxel's sum stays in registers and
+    ``acc`` is touched once per voxel and shard, not once per entry (a
+    quarter less time a sweep with two threads on the living room).
 
     Parameters
     ----------
@@ -164,45 +160,52 @@ def gather_pairs(entries, pairs, p0, p1, starts, nq, offsets, wdir, b, backgroun
     npairs = p1 - p0
     for t in prange(threads):
         mine = np.arange(t, npairs, threads)
-        pos = np.empty((len(mine), 2), np.int64)
-        for i in range(len(mine)):
+        m = len(mine)
+        pos = np.empty((m, 2), np.int64)  # next entry of each of my streams
+        vv = np.empty((m, 3), np.int64)
+        ww = np.empty((m, 2), np.float64)
+        for i in range(m):
             pos[i, 0] = starts[mine[i], 0]
             pos[i, 1] = starts[mine[i], 1]
-        for x0 in range(0, n, GATHER_BLOCK):
-            x1 = min(n, x0 + GATHER_BLOCK)
-            for i in range(len(mine)):
-                j = mine[i]
-                dp = pairs[p0 + j, 0]
-                dm = pairs[p0 + j, 1]
-                v0 = np.int64(offsets[dp, 0])
-                v1 = np.int64(offsets[dp, 1])
-                v2 = np.int64(offsets[dp, 2])
-                wp = wdir[dp]
-                wm = wdir[dm]
-                pos_p = pos[i, 0]
-                pos_m = pos[i, 1]
-                for x in range(x0, x1):
-                    dot = v0 * nq[x, 0] + v1 * nq[x, 1] + v2 * nq[x, 2]
-                    if dot > 0:
-                        y = entries[pos_p]
-                        pos_p += 1
-                        w = dot * wp
-                    elif dot < 0:
-                        y = entries[pos_m]
-                        pos_m += 1
-                        w = -dot * wm
-                    else:
-                        continue
-                    if y >= 0:
-                        acc[t, x, 0] += w * b[y, 0]
-                        acc[t, x, 1] += w * b[y, 1]
-                        acc[t, x, 2] += w * b[y, 2]
-                    elif y == MISS:
-                        acc[t, x, 0] += w * background[0]
-                        acc[t, x, 1] += w * background[1]
-                        acc[t, x, 2] += w * background[2]
-                pos[i, 0] = pos_p
-                pos[i, 1] = pos_m
+            dp = pairs[p0 + mine[i], 0]
+            dm = pairs[p0 + mine[i], 1]
+            vv[i, 0] = offsets[dp, 0]
+            vv[i, 1] = offsets[dp, 1]
+            vv[i, 2] = offsets[dp, 2]
+            ww[i, 0] = wdir[dp]
+            ww[i, 1] = wdir[dm]
+        for x in range(n):
+            n0 = np.int64(nq[x, 0])
+            n1 = np.int64(nq[x, 1])
+            n2 = np.int64(nq[x, 2])
+            a0 = 0.0
+            a1 = 0.0
+            a2 = 0.0
+            for i in range(m):
+                # x is in the stream of v (v . n > 0) or of -v (< 0), or in neither
+                dot = vv[i, 0] * n0 + vv[i, 1] * n1 + vv[i, 2] * n2
+                if dot > 0:
+                    k = pos[i, 0]
+                    pos[i, 0] = k + 1
+                    w = dot * ww[i, 0]
+                elif dot < 0:
+                    k = pos[i, 1]
+                    pos[i, 1] = k + 1
+                    w = -dot * ww[i, 1]
+                else:
+                    continue
+                y = entries[k]
+                if y >= 0:
+                    a0 += w * b[y, 0]
+                    a1 += w * b[y, 1]
+                    a2 += w * b[y, 2]
+                elif y == MISS:
+                    a0 += w * background[0]
+                    a1 += w * background[1]
+                    a2 += w * background[2]
+            acc[t, x, 0] += a0
+            acc[t, x, 1] += a1
+            acc[t, x, 2] += a2
 
 
 @kernel(parallel=True)
