@@ -34,14 +34,21 @@ import zarr
 from pipeline.schema import ARRAYS, small_codec, visibility_codec
 
 
-def atomic_write_bytes(path, data: bytes):
-    """Write ``data`` to ``path`` so that readers see either the old file or the whole new one."""
+def atomic_write_bytes(path, data):
+    """Write ``data`` to ``path`` so that readers see either the old file or the whole new one.
+
+    ``data`` is bytes, or a function that writes into the open binary file
+    (for large contents that should not be built in memory first).
+    """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     try:
         with os.fdopen(fd, "wb") as f:
-            f.write(data)
+            if callable(data):
+                data(f)
+            else:
+                f.write(data)
             f.flush()
             os.fsync(f.fileno())
         os.replace(tmp, path)
@@ -270,12 +277,11 @@ def save_checkpoint(job: JobDir, key: str, iteration: int, state: dict, history:
     small JSON that points at it change, so a kill between the two leaves the
     previous checkpoint intact and consistent.
     """
-    import io
-
-    buf = io.BytesIO()
-    np.savez(buf, **{k: np.ascontiguousarray(v, np.float64) for k, v in state.items()})
+    arrays = {k: np.ascontiguousarray(v, np.float64) for k, v in state.items()}
     name = f"checkpoint-{iteration:06d}.npz"
-    atomic_write_bytes(job.state / name, buf.getvalue())
+    # straight into the file: at N = 10^6 with Anderson mixing the state is
+    # 9 arrays of 24 MB, and an in-memory copy first would double that
+    atomic_write_bytes(job.state / name, lambda f: np.savez(f, **arrays))
     atomic_write_json(job.state / "checkpoint.json", {"key": key, "iteration": iteration, "file": name, "history": history})
     for old in job.state.glob("checkpoint-*.npz"):
         if old.name != name:
