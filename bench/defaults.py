@@ -40,13 +40,15 @@ MATERIALS = {
 }
 
 
-def config_for(resolution, radius, out):
+def config_for(resolution, radius, out, method="walk", tolerance=1e-5):
+    """The Cornell box, one material per part, at this resolution, R and visibility method."""
     raw = {
         "objects": [{"mesh": str(PARTS / f"{p}.obj"), "material": p} for p in MATERIALS],
         "materials": {p: {"reflectance": list(r), "exitance": list(e)} for p, (r, e) in MATERIALS.items()},
         "voxelization": {"resolution": resolution},
-        "visibility": {"radius": radius, "shard_voxels": 4096, "chunk_voxels": 1024},
-        "propagation": {"method": "gauss-seidel", "max_iterations": 200, "tolerance": 1e-5},
+        "visibility": {"radius": radius, "method": method, "shard_voxels": 4096, "chunk_voxels": 1024},
+        "propagation": {"method": "gauss-seidel" if method == "walk" else "jacobi", "max_iterations": 200,
+                        "tolerance": tolerance},
     }
     return parse_config(raw, out / "bench.toml")
 

@@ -134,6 +134,14 @@ def direction_weights(offsets, solid_angle):
     return solid_angle / np.sqrt((offsets.astype(np.float64) ** 2).sum(axis=1))
 
 
+# Pairs a worker reads in step in one pass over the voxels (two streams
+# each): enough that the voxel's sum stays in registers over many entries,
+# few enough that the streams' read positions stay in the prefetchers' reach
+# (at scale 1/8 a shard has 167 pairs, 84 a thread: one pass over all of
+# them was slower than the old per-entry accumulation).
+PAIR_GROUP = 12
+
+
 @kernel(parallel=True)
 def gather_pairs(entries, pairs, p0, p1, starts, nq, offsets, wdir, b, background, acc):
     """Add one shard of direction pairs to the gather ``acc`` (parallel-lines store).
@@ -141,10 +149,10 @@ def gather_pairs(entries, pairs, p0, p1, starts, nq, offsets, wdir, b, backgroun
     ``acc[t, x] += sum_v w(x, v) B(I(x, v))`` over the directions of pairs
     ``p0 .. p1-1``, pairs dealt round-robin to ``t = 0 .. T-1`` (one slab of
     ``acc`` per worker: no two threads add into the same voxel).  Each worker
-    runs over the voxels once and, for each voxel, over its pairs, reading
-    each pair's two streams in step: the voxel's sum stays in registers and
-    ``acc`` is touched once per voxel and shard, not once per entry (a
-    quarter less time a sweep with two threads on the living room).
+    runs over the voxels once per group of ``PAIR_GROUP`` of its pairs and,
+    for each voxel, over the group, reading each pair's two streams in step:
+    the voxel's sum stays in registers and ``acc`` is touched once per voxel
+    and group, not once per entry.
 
     Parameters
     ----------
@@ -160,52 +168,61 @@ def gather_pairs(entries, pairs, p0, p1, starts, nq, offsets, wdir, b, backgroun
     npairs = p1 - p0
     for t in prange(threads):
         mine = np.arange(t, npairs, threads)
-        m = len(mine)
-        pos = np.empty((m, 2), np.int64)  # next entry of each of my streams
-        vv = np.empty((m, 3), np.int64)
-        ww = np.empty((m, 2), np.float64)
+        for g0 in range(0, len(mine), PAIR_GROUP):
+            _gather_group(entries, pairs, p0, starts, mine[g0 : g0 + PAIR_GROUP], nq, offsets, wdir, b, background,
+                          acc[t])
+
+
+@kernel(inline="always")
+def _gather_group(entries, pairs, p0, starts, group, nq, offsets, wdir, b, background, acc):
+    # one pass over the voxels for the pairs p0 + group (see gather_pairs)
+    n = nq.shape[0]
+    m = len(group)
+    pos = np.empty((m, 2), np.int64)  # next entry of each of the group's streams
+    vv = np.empty((m, 3), np.int64)
+    ww = np.empty((m, 2), np.float64)
+    for i in range(m):
+        pos[i, 0] = starts[group[i], 0]
+        pos[i, 1] = starts[group[i], 1]
+        dp = pairs[p0 + group[i], 0]
+        dm = pairs[p0 + group[i], 1]
+        vv[i, 0] = offsets[dp, 0]
+        vv[i, 1] = offsets[dp, 1]
+        vv[i, 2] = offsets[dp, 2]
+        ww[i, 0] = wdir[dp]
+        ww[i, 1] = wdir[dm]
+    for x in range(n):
+        n0 = np.int64(nq[x, 0])
+        n1 = np.int64(nq[x, 1])
+        n2 = np.int64(nq[x, 2])
+        a0 = 0.0
+        a1 = 0.0
+        a2 = 0.0
         for i in range(m):
-            pos[i, 0] = starts[mine[i], 0]
-            pos[i, 1] = starts[mine[i], 1]
-            dp = pairs[p0 + mine[i], 0]
-            dm = pairs[p0 + mine[i], 1]
-            vv[i, 0] = offsets[dp, 0]
-            vv[i, 1] = offsets[dp, 1]
-            vv[i, 2] = offsets[dp, 2]
-            ww[i, 0] = wdir[dp]
-            ww[i, 1] = wdir[dm]
-        for x in range(n):
-            n0 = np.int64(nq[x, 0])
-            n1 = np.int64(nq[x, 1])
-            n2 = np.int64(nq[x, 2])
-            a0 = 0.0
-            a1 = 0.0
-            a2 = 0.0
-            for i in range(m):
-                # x is in the stream of v (v . n > 0) or of -v (< 0), or in neither
-                dot = vv[i, 0] * n0 + vv[i, 1] * n1 + vv[i, 2] * n2
-                if dot > 0:
-                    k = pos[i, 0]
-                    pos[i, 0] = k + 1
-                    w = dot * ww[i, 0]
-                elif dot < 0:
-                    k = pos[i, 1]
-                    pos[i, 1] = k + 1
-                    w = -dot * ww[i, 1]
-                else:
-                    continue
-                y = entries[k]
-                if y >= 0:
-                    a0 += w * b[y, 0]
-                    a1 += w * b[y, 1]
-                    a2 += w * b[y, 2]
-                elif y == MISS:
-                    a0 += w * background[0]
-                    a1 += w * background[1]
-                    a2 += w * background[2]
-            acc[t, x, 0] += a0
-            acc[t, x, 1] += a1
-            acc[t, x, 2] += a2
+            # x is in the stream of v (v . n > 0) or of -v (< 0), or in neither
+            dot = vv[i, 0] * n0 + vv[i, 1] * n1 + vv[i, 2] * n2
+            if dot > 0:
+                k = pos[i, 0]
+                pos[i, 0] = k + 1
+                w = dot * ww[i, 0]
+            elif dot < 0:
+                k = pos[i, 1]
+                pos[i, 1] = k + 1
+                w = -dot * ww[i, 1]
+            else:
+                continue
+            y = entries[k]
+            if y >= 0:
+                a0 += w * b[y, 0]
+                a1 += w * b[y, 1]
+                a2 += w * b[y, 2]
+            elif y == MISS:
+                a0 += w * background[0]
+                a1 += w * background[1]
+                a2 += w * background[2]
+        acc[x, 0] += a0
+        acc[x, 1] += a1
+        acc[x, 2] += a2
 
 
 @kernel(parallel=True)
