@@ -4,7 +4,8 @@ For each setting (resolution, R, visibility method) it runs the whole job,
 then path-traces Mitsuba's radiosity at a random subset of the job's own
 voxels (``pipeline.reference``) and prints, side by side: N, |Sigma_R|, the
 wall time of each stage and of the job, the store's bytes, the worst error of
-a surface's mean B, the per-voxel relative RMSE and the reference's own noise.
+a surface's mean B, the per-voxel relative RMSE (all, on flat faces, on
+edge and corner voxels) and the reference's own noise.
 Writes ``speed_error.md``, ``speed_error.json`` and a log-log plot of error
 against job time, ``speed_error.png`` (drawn with Pillow, no plotting library).
 
@@ -129,21 +130,23 @@ def main(out, settings, voxels, samples, tolerance):
             "directions": result.directions, "iterations": result.iterations, "timings": result.timings,
             "job_seconds": wall, "store_bytes": store_bytes, "reference_seconds": time.perf_counter() - t1,
             "worst_surface_error": report["worst_surface_error"], "voxel_rmse": report["voxel_rel_rmse"],
+            "voxel_rmse_flat": report["voxel_rel_rmse_flat"], "voxel_rmse_edge": report["voxel_rel_rmse_edge"],
             "reference_noise": report["ref_voxel_rel_noise"], "surfaces": report["surfaces"],
         }
         rows.append(row)
         print(f"  {res}/{radius:g} {method}: job {wall:.1f}s, worst surface {100 * row['worst_surface_error']:.2f}%, "
               f"voxel RMSE {100 * row['voxel_rmse']:.1f}%", flush=True)
     head = ("| resolution | R | method | N | \\|Σ_R\\| | visibility s | propagate s | sweeps | job s | store MB "
-            "| worst surface mean | per-voxel RMSE | reference noise |")
+            "| worst surface mean | per-voxel RMSE | on flat faces | edge voxels | reference noise |")
     lines = [f"Machine: {machine}. Mitsuba at {voxels} random voxels of each job, {samples} paths each; "
-             f"tolerance {tolerance:g}.", "", head, "|" + "---|" * 13]
+             f"tolerance {tolerance:g}.", "", head, "|" + "---|" * 15]
     for r in rows:
         t = r["timings"]
         lines.append(
             f"| {r['resolution']} | {r['radius']:g} | {r['method']} | {r['voxels']:,} | {r['directions']:,} "
             f"| {t['visibility']:.1f} | {t['propagate']:.1f} | {r['iterations']} | {r['job_seconds']:.1f} "
             f"| {r['store_bytes'] / 1e6:.1f} | {100 * r['worst_surface_error']:.2f}% | {100 * r['voxel_rmse']:.1f}% "
+            f"| {100 * r['voxel_rmse_flat']:.1f}% | {100 * r['voxel_rmse_edge']:.1f}% "
             f"| {100 * r['reference_noise']:.1f}% |"
         )
     text = "\n".join(lines) + "\n"
