@@ -26,8 +26,6 @@ from pipeline.stores import (
     create_visibility,
     drop_other_visibility_markers,
     load_checkpoint,
-    mark_shard_done,
-    read_array,
     remove_path,
     save_checkpoint,
     shards_done,
