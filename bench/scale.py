@@ -676,12 +676,16 @@ def inspect_job(job: Path, log: Path) -> dict:
     info["sweep_seconds"] = [h["seconds"] for h in history if isinstance(h, dict) and "seconds" in h]
     info["store_du"], info["store_apparent"] = _du(store) if store.is_dir() else (None, None)
     info["visibility_du"] = _du(store / "visibility")[0] if (store / "visibility").is_dir() else None
-    shard_seconds = []
+    shard_seconds, trace_seconds = [], []
     for marker in (job / "state" / "visibility").glob("*/shard-*.done"):
         m = _read_status(marker)
         if m and "seconds" in m:
             shard_seconds.append(m["seconds"])
+            if "trace_seconds" in m:
+                trace_seconds.append(m["trace_seconds"])
     info["shard_seconds"] = shard_seconds
+    # parallel lines: the part of a task before its chunks are written
+    info["shard_trace_seconds"] = trace_seconds if len(trace_seconds) == len(shard_seconds) else []
     resolved = job / "config.toml"
     try:
         cfg = tomllib.loads(resolved.read_text())
@@ -826,6 +830,9 @@ def run_notes(result) -> list[str]:
     if info["shard_seconds"]:
         n = len(info["shard_seconds"])
         vis.append(f"{n} shard{'s' if n != 1 else ''}, {sum(info['shard_seconds']):.1f} s of tasks (shard markers)")
+        if info.get("shard_trace_seconds"):
+            traced = sum(info["shard_trace_seconds"])
+            vis.append(f"{traced:.1f} s ({100 * traced / sum(info['shard_seconds']):.0f}%) of it before writing")
     if info["visibility_attrs"]:
         vis.append("store attrs " + ", ".join(f"{k} {v}" for k, v in info["visibility_attrs"].items() if k != "key"))
     if vis:

@@ -128,6 +128,7 @@ def main(out, settings, voxels, samples, tolerance, mitsuba_job, mitsuba_samples
     machine = f"{platform.machine()} {platform.processor() or platform.uname().machine}, {len(os.sched_getaffinity(0))} cores"
     print(f"machine: {machine}; Mitsuba reference at {voxels} voxels x {samples} paths per job", flush=True)
     rows = []
+    refs = {}  # setting -> its Mitsuba reference, for the timing of Mitsuba itself below
     for res, radius, method in runs:
         job = out / f"res{res}-R{radius:g}-{method}"
         shutil.rmtree(job, ignore_errors=True)
@@ -138,7 +139,8 @@ def main(out, settings, voxels, samples, tolerance, mitsuba_job, mitsuba_samples
         t1 = time.perf_counter()
         ref = R.reference_radiosity(job, samples=samples, subset=voxels, seed=1, passes=4)
         report = R.compare(job, ref)
-        row = {"_ref": ref,
+        refs[f"{res},{radius:g},{method}"] = ref
+        row = {
             "resolution": res, "radius": radius, "method": method, "voxels": result.voxels,
             "directions": result.directions, "iterations": result.iterations, "timings": result.timings,
             "job_seconds": wall, "store_bytes": store_bytes, "reference_seconds": time.perf_counter() - t1,
@@ -156,7 +158,7 @@ def main(out, settings, voxels, samples, tolerance, mitsuba_job, mitsuba_samples
     target = next((r for r in rows if f"{r['resolution']},{r['radius']:g},{r['method']}" == mitsuba_job), None)
     if target is not None and spp_list:
         job = out / f"res{target['resolution']}-R{target['radius']:g}-{target['method']}"
-        ref = target.pop("_ref")
+        ref = refs[mitsuba_job]
         n = target["voxels"]
         for spp in spp_list:
             low = R.reference_radiosity(job, samples=spp, subset=ref["ids"], seed=7, passes=1)
@@ -169,8 +171,6 @@ def main(out, settings, voxels, samples, tolerance, mitsuba_job, mitsuba_samples
                                  "voxel_rmse": report["voxel_rel_rmse"], "voxel_rmse_flat": report["voxel_rel_rmse_flat"]})
             print(f"  Mitsuba {spp} paths per voxel: {seconds:.1f}s for all {n} voxels, worst surface "
                   f"{100 * report['worst_surface_error']:.2f}%, voxel RMSE {100 * report['voxel_rel_rmse']:.1f}%", flush=True)
-    for r in rows:
-        r.pop("_ref", None)
     head = ("| resolution | R | method | N | \\|Σ_R\\| | visibility s | propagate s | sweeps | job s | store MB "
             "| worst surface mean | per-voxel RMSE | on flat faces | edge voxels | reference noise |")
     lines = [f"Machine: {machine}. Mitsuba at {voxels} random voxels of each job, {samples} paths each; "

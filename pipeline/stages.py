@@ -544,6 +544,7 @@ def propagation_key(vox: Voxels, vis: Visibility, config: JobConfig) -> str:
     p = config.propagation
     return _digest(
         vis.key, vox.material, vox.reflectance, vox.exitance, vox.emission_weight, config.scene.background, p.method,
+        # anderson only when on: jobs without it keep the keys (and checkpoints) they had
         p.normalize_weights, p.extrapolate, *([("anderson", p.anderson)] if p.anderson else []),
     )
 
@@ -593,10 +594,7 @@ def propagation_stage(config: JobConfig, job: JobDir, vox: Voxels, vis: Visibili
         delta = b - b_old
         top = float(np.abs(b).max()) if n else 0.0
         rel = float(np.abs(delta).max()) / top if top > 0 else 0.0
-        # ||B* - B_i|| <= q/(1-q) ||B_i - B_{i-1}|| for a q-contraction: for
-        # rho near 1 the last change alone underestimates the remaining
-        # error by 1/(1-rho), so the stopping rule is on a bound, not on it.
-        bound = rel * q / (1.0 - q) if q < 1.0 else float("inf")
+        bound = _contraction_bound(rel, q)
         lo = hi = used = None
         ratios = ratio_bounds(delta_prev, delta, 1e-13 * top) if delta_prev is not None else None
         if ratios is not None:
@@ -646,9 +644,10 @@ def _anderson_loop(config, job, sweep, key, q, b, it0, state, history, verbose):
     Each sweep maps the mixed iterate x to S(x); the error bound is the
     contraction bound on S(x), ``q/(1-q) |S(x) - x|``, so the stopping rule
     stays honest, and the answer written is S(x) itself, never a mixture.
-    The last m + 1 iterates and residuals go into every checkpoint with the
-    next iterate and the last S(x), so a resumed job continues exactly as an
-    uninterrupted one would.
+    Every checkpoint holds the next iterate and the last m + 1 pairs
+    (x, S(x)); the residuals are recomputed from them with the very same
+    subtraction, so a resumed job continues bit for bit as an uninterrupted
+    one would.
     """
     p = config.propagation
     n = len(b)
@@ -656,26 +655,28 @@ def _anderson_loop(config, job, sweep, key, q, b, it0, state, history, verbose):
     while f"x{depth}" in state:
         depth += 1
     xs = [state[f"x{i}"] for i in range(depth)]
-    fs = [state[f"f{i}"] for i in range(depth)]
+    gs = [state[f"g{i}"] for i in range(depth)]  # S(x) of each x in xs
+    fs = [g - x for x, g in zip(xs, gs)]
+    last = gs[-1] if gs else b  # S(x) of the last sweep: what the job writes
     converged = bool(history and history[-1]["bound"] < p.tolerance)
-    last = state.get("last", b)  # S(x) of the last sweep: what the job writes
     it = it0
     while it < p.max_iterations and not converged:
         t0 = time.perf_counter()
-        g = last = sweep(b)
+        last = sweep(b)
         it += 1
-        f = g - b
-        top = float(np.abs(g).max()) if n else 0.0
+        f = last - b
+        top = float(np.abs(last).max()) if n else 0.0
         change = float(np.abs(f).max()) if n else 0.0
         rel = change / top if top > 0 else 0.0
-        bound = rel * q / (1.0 - q) if q < 1.0 else float("inf")
+        bound = _contraction_bound(rel, q)
         # restart the mixing when the residual grew: the history no longer
         # describes the map near the iterate
         if fs and change > float(np.abs(fs[-1]).max()):
-            xs, fs = [], []
-        xs, fs = (xs + [b])[-(p.anderson + 1):], (fs + [f])[-(p.anderson + 1):]
+            xs, gs, fs = [], [], []
+        keep = p.anderson + 1
+        xs, gs, fs = (xs + [b])[-keep:], (gs + [last])[-keep:], (fs + [f])[-keep:]
         converged = bound < p.tolerance
-        b = g if converged else anderson_mix(xs, fs)
+        b = last if converged else anderson_mix(xs, fs)
         history.append(
             {"iteration": it, "change": rel, "bound": bound, "ratio_lo": None, "ratio_hi": None,
              "extrapolated": False, "mixed": len(xs) - 1, "monotone": bool(n == 0 or f.min() >= -1e-13 * top),
@@ -683,9 +684,8 @@ def _anderson_loop(config, job, sweep, key, q, b, it0, state, history, verbose):
         )
         arrays = {"b": b}
         if not converged:
-            arrays["last"] = g
             arrays.update({f"x{i}": x for i, x in enumerate(xs)})
-            arrays.update({f"f{i}": v for i, v in enumerate(fs)})
+            arrays.update({f"g{i}": g for i, g in enumerate(gs)})
         save_checkpoint(job, key, it, arrays, history)
         job.set_status(stage="propagate", iteration=it, residual=rel, error_bound=bound)
         say(
@@ -694,6 +694,13 @@ def _anderson_loop(config, job, sweep, key, q, b, it0, state, history, verbose):
             verbose,
         )
     return _finish_propagation(config, job, key, last, it, history, it0, converged, verbose)
+
+
+def _contraction_bound(rel, q):
+    # ||B* - B_i|| <= q/(1-q) ||B_i - B_{i-1}|| for a q-contraction: for
+    # rho near 1 the last change alone underestimates the remaining
+    # error by 1/(1-rho), so the stopping rule is on a bound, not on it.
+    return rel * q / (1.0 - q) if q < 1.0 else float("inf")
 
 
 def _prefetched(read, count):

@@ -279,7 +279,7 @@ def _resolve(x, forward, v0, v1, v2, link, rem, ijk, nq, crease, nb_start, nb_id
     # The walk differs from the plain chase below only where it returns a
     # blocking neighbour: a voxel with no neighbour in its list (most of a
     # flat surface, see neighbour_lists) gets the chase's answer either way,
-    # so it skips the walk (a fifth of the pass on the living room at scale 1/2).
+    # so it skips the walk.
     near = nb_start[x + 1] > nb_start[x] and 2 * ((a + b) * abs(nB) + (a + c) * abs(nC)) > -threshold * a
     g = 1 if forward else -1
     dA = 0

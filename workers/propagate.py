@@ -47,6 +47,17 @@ def weight_scales(nq, offsets, solid_angle, normalize):
 
 
 @kernel(inline="always")
+def _add_hit(a0, a1, a2, w, y, b, background):
+    # the running sum plus w B(y): the background for a line that left the
+    # grid (MISS), nothing for other negative ids (padding)
+    if y >= 0:
+        return a0 + w * b[y, 0], a1 + w * b[y, 1], a2 + w * b[y, 2]
+    if y == MISS:
+        return a0 + w * background[0], a1 + w * background[1], a2 + w * background[2]
+    return a0, a1, a2
+
+
+@kernel(inline="always")
 def _gather(hits, r, x, nq, offsets, wdir, b, background):
     # sum_j w_j(x) B(I(x, v_j)), without the per-voxel factor
     a0 = 0.0
@@ -59,15 +70,7 @@ def _gather(hits, r, x, nq, offsets, wdir, b, background):
             continue
         y = hits[r, col]
         col += 1
-        w = dot * wdir[d]
-        if y >= 0:
-            a0 += w * b[y, 0]
-            a1 += w * b[y, 1]
-            a2 += w * b[y, 2]
-        elif y == MISS:
-            a0 += w * background[0]
-            a1 += w * background[1]
-            a2 += w * background[2]
+        a0, a1, a2 = _add_hit(a0, a1, a2, dot * wdir[d], y, b, background)
     return a0, a1, a2
 
 
@@ -163,7 +166,6 @@ def gather_pairs(entries, pairs, p0, p1, starts, nq, offsets, wdir, b, backgroun
     b : (N, 3) float64 radiosity read by this sweep, background : (3,) float64
     acc : (T, N, 3) float64, accumulated in place
     """
-    n = nq.shape[0]
     threads = acc.shape[0]
     npairs = p1 - p0
     for t in prange(threads):
@@ -211,15 +213,7 @@ def _gather_group(entries, pairs, p0, starts, group, nq, offsets, wdir, b, backg
                 w = -dot * ww[i, 1]
             else:
                 continue
-            y = entries[k]
-            if y >= 0:
-                a0 += w * b[y, 0]
-                a1 += w * b[y, 1]
-                a2 += w * b[y, 2]
-            elif y == MISS:
-                a0 += w * background[0]
-                a1 += w * background[1]
-                a2 += w * background[2]
+            a0, a1, a2 = _add_hit(a0, a1, a2, w, entries[k], b, background)
         acc[x, 0] += a0
         acc[x, 1] += a1
         acc[x, 2] += a2
