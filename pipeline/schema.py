@@ -41,8 +41,10 @@ ARRAYS = {
         _spec("visibility/hits", "int32", ("N", "W"), "index", "I(x, v) over x's front directions; -1 background, -2 padding"),
         _spec("visibility/pairs", "int32", ("P", "2"), "index", "direction pairs (v, -v) of the parallel store, sphere indices"),
         _spec("visibility/lines", "int32", ("S", "E"), "index",
-              "parallel store: per shard of pairs, the I(x, v) stream of each direction over its front voxels; -1 background"),
-        _spec("visibility/line_counts", "int64", ("P", "2"), "1", "entries of the v and -v streams of each pair"),
+              "parallel store: per shard of pairs, each voxel's row in id order: for each pair with v . n != 0, I(x, v) if v . n > 0 else I(x, -v); -1 background"),
+        _spec("visibility/line_counts", "int64", ("P", "2"), "1", "voxels of each pair with v . n > 0 and with v . n < 0"),
+        _spec("visibility/line_heads", "int64", ("S", "K", "2"), "index",
+              "per chunk of a shard row: the voxel of its first entry, and that voxel's entries in earlier chunks"),
         _spec("radiosity/B", "float32", ("N", "3"), "W/m^2", "RGB radiosity of each voxel"),
     )
 }

@@ -45,7 +45,7 @@ from workers.voxelize import voxelize
 # an older walk must not be reused.
 VISIBILITY_VERSION = "walk-4"
 # The same for the parallel-lines pass (workers/parallel_lines.py).
-PARALLEL_VERSION = "parallel-3"
+PARALLEL_VERSION = "parallel-4"  # 4: one merged stream per pair
 # Parallel method, pairs_per_shard = 0: about this many entries per task
 # (64 MB of int32 before compression), so a task's output fits in memory
 # next to the scene while a shard still takes seconds, not minutes.
@@ -202,8 +202,8 @@ class Visibility:
 
     method : "walk" (``visibility/hits``, rows of width ``width``) or
     "parallel" (``visibility/lines``, one row per shard of direction pairs:
-    ``pairs`` (P, 2) sphere indices, ``counts`` (P, 2) entries per stream,
-    ``pairs_per_shard``).
+    ``pairs`` (P, 2) sphere indices, ``counts`` (P, 2) voxels on each side of
+    each pair, ``pairs_per_shard``, ``heads`` (S, K, 2) where each chunk starts).
     """
 
     key: str
@@ -217,6 +217,7 @@ class Visibility:
     pairs: np.ndarray | None = None
     counts: np.ndarray | None = None
     pairs_per_shard: int = 0
+    heads: np.ndarray | None = None
 
 
 def visibility_key(vox: Voxels, radius: float, method: str = "walk") -> str:
@@ -227,7 +228,7 @@ def visibility_key(vox: Voxels, radius: float, method: str = "walk") -> str:
 
 def _drop_visibility(group):
     # a new store of either method replaces whatever visibility arrays the job had
-    for name in ("visibility/hits", "visibility/lines", "visibility/line_counts", "visibility/pairs"):
+    for name in ("visibility/hits", "visibility/lines", "visibility/line_counts", "visibility/line_heads", "visibility/pairs"):
         if name in group:
             del group[name]
 
@@ -396,8 +397,11 @@ def parallel_visibility_stage(config: JobConfig, job: JobDir, vox: Voxels, clien
     todo = [s for s in range(n_shards) if s not in done]
 
     def result(computed):
-        counts = np.asarray(job.open_store()["visibility/line_counts"][...], np.int64)
-        return Visibility(key, width, offsets, solid, computed == 0, n_shards, computed, "parallel", pairs, counts, pps)
+        group = job.open_store()
+        counts = np.asarray(group["visibility/line_counts"][...], np.int64)
+        heads = np.asarray(group["visibility/line_heads"][...], np.int64)
+        return Visibility(key, width, offsets, solid, computed == 0, n_shards, computed, "parallel", pairs, counts, pps,
+                          heads)
 
     if not todo:
         say(f"visibility   reusing store {key}: geometry, voxelization and R unchanged ({n_shards} shards)", verbose)
@@ -459,7 +463,7 @@ def lines_task(store_path, marker_dir, key, shard, p0, p1, threads=None):
     from pathlib import Path
 
     from pipeline.stores import atomic_write_json
-    from workers.parallel_lines import pair_counts, stream_starts, trace_pairs
+    from workers.parallel_lines import pair_counts, stream_starts, trace_pairs, voxel_major
 
     threads = jit.set_threads(_worker_threads() if threads is None else threads)
     t0 = time.perf_counter()
@@ -467,18 +471,23 @@ def lines_task(store_path, marker_dir, key, shard, p0, p1, threads=None):
     counts = pair_counts(nq, offsets, pairs, p0, p1)
     starts, total = stream_starts(counts)
     entries = trace_pairs(*neighbours, dims, ijk, nq, crease, offsets, pairs, p0, p1, *layout, starts, total, threads)
-    t1 = time.perf_counter()
     lines = zarr.open_array(store_path, path="visibility/lines", mode="r+")
+    chunk = lines.chunks[1]
+    rows, heads = voxel_major(entries, starts, nq, offsets, pairs, p0, p1, chunk, threads)
+    del entries
+    t1 = time.perf_counter()
     if lines.attrs.get("key") != key:
         raise RuntimeError(f"{store_path}: visibility store was replaced while shard {shard} ran")
-    lines[shard, :total] = entries
+    lines[shard, :total] = rows
     count_arr = zarr.open_array(store_path, path="visibility/line_counts", mode="r+")
     count_arr[p0:p1] = counts
-    chunk = lines.chunks[1]
+    head_arr = zarr.open_array(store_path, path="visibility/line_heads", mode="r+")
+    head_arr[shard, : len(heads)] = heads
     root = Path(store_path) / "visibility"
     _fsync_files(
         [root / "lines" / "c" / str(shard) / str(k) for k in range(-(-total // chunk))]
         + [root / "line_counts" / "c" / str(p0 // count_arr.chunks[0]) / "0"]
+        + [root / "line_heads" / "c" / str(shard) / "0" / "0"]
     )
     info = {"shard": shard, "pairs": p1 - p0, "entries": total, "seconds": time.perf_counter() - t0,
             "trace_seconds": t1 - t0}
@@ -766,63 +775,56 @@ def _blosc_for(arr):
 
 
 def _lines_sweep(job, vox, vis, wdir, scale, emit, rho, background):
-    """One Jacobi sweep over the parallel store, shard by shard in write order: ``sweep(b) -> b_new``."""
-    from workers.parallel_lines import stream_starts
-    from workers.propagate import finish_jacobi, gather_pairs
+    """One Jacobi sweep over the parallel store, chunk by chunk in write order: ``sweep(b) -> b_new``."""
+    from workers.propagate import finish_jacobi, gather_chunk, pair_weights
 
     lines = job.open_store()["visibility/lines"]
     pps = vis.pairs_per_shard
     n_pairs = len(vis.pairs)
-    shards = [(s * pps, min(n_pairs, (s + 1) * pps)) for s in range(vis.shards_total)]
-    layout = [stream_starts(vis.counts[p0:p1]) for p0, p1 in shards]
-    threads = jit.set_threads(os.cpu_count())
-
     chunk = lines.chunks[1]
+    shards = [(s * pps, min(n_pairs, (s + 1) * pps)) for s in range(vis.shards_total)]
+    totals = [int(vis.counts[p0:p1].sum()) for p0, p1 in shards]
+    weights = [pair_weights(vis.pairs, p0, p1, vis.offsets, wdir) for p0, p1 in shards]
+    # every chunk of the store in write order: (shard, chunk, entries in it)
+    work = [(s, k, min(chunk, totals[s] - k * chunk)) for s in range(len(shards)) for k in range(-(-totals[s] // chunk))]
+    threads = max(1, min(os.cpu_count() or 1, len(work)))
     folder = job.store_path / "visibility" / "lines" / "c"
     codec = _blosc_for(lines)
-    decoders = concurrent.futures.ThreadPoolExecutor(max_workers=threads)
-    # Two shard buffers, decoded into in turn (the prefetch fills one while
-    # the gather reads the other) and kept from sweep to sweep: decoding into
-    # fresh memory runs at a quarter of the speed, page faults included.
-    biggest = max((t for _, t in layout), default=0)
-    buffers = [np.empty(biggest, np.int32) for _ in range(2)]
-    tails = [np.empty(chunk, np.int32) for _ in range(2)]
-    inputs = threading.local()  # each decoder thread's reused buffer of compressed bytes
-
-    def read(s):
-        total = layout[s][1]
-        if codec is None or not folder.is_dir():
-            return np.asarray(lines[s, :total])
-        # Decode the chunk files straight with Blosc, several at once (it
-        # releases the GIL): zarr's own read of a row costs about twice the
-        # decode, and the sweep decodes the whole store every time.
-        out, tail = buffers[s % 2], tails[s % 2]
-
-        def one(k):
-            raw = _read_into_reused(folder / str(s) / str(k), inputs)
-            n_k = min(chunk, total - k * chunk)
-            if n_k == chunk:
-                codec.decode(raw, out=out[k * chunk : (k + 1) * chunk])
-            else:  # the last chunk of a row is stored whole, padding included
-                codec.decode(raw, out=tail)
-                out[k * chunk : k * chunk + n_k] = tail[:n_k]
-
-        list(decoders.map(one, range(-(-total // chunk))))
-        return out[:total]
-
     acc = np.zeros((threads, vox.n, 3))
-    nq = vox.nq.astype(np.int16)  # read once per pair: half the bytes
+    nq = vox.nq.astype(np.int16)  # read once per chunk: half the bytes
+    inputs = threading.local()  # each thread's reused buffer of compressed bytes
+
+    def worker(t, b):
+        # Thread t takes every T-th chunk in write order, decodes each into
+        # its own buffer and gathers it at once, while it is still in cache:
+        # the decoded store is not written out to memory and read back (4
+        # bytes an entry each way).  Blosc and the kernel both release the
+        # GIL, so the threads run on all cores.  Chunks are dealt, not
+        # claimed: which slab of acc adds which chunk, and so the rounding
+        # of B, must not depend on timing (resumed jobs end bit for bit).
+        out = np.empty(chunk, np.int32)
+        for i in range(t, len(work), threads):
+            s, k, n_k = work[i]
+            path = folder / str(s) / str(k)
+            if codec is not None and path.is_file():
+                codec.decode(_read_into_reused(path, inputs), out=out)
+                rows = out
+            else:  # stored some other way (or a chunk zarr left unwritten): through zarr
+                rows = np.asarray(lines[s, k * chunk : k * chunk + n_k])
+            vv, ww = weights[s]
+            head = vis.heads[s, k]
+            gather_chunk(rows, n_k, int(head[0]), int(head[1]), vv, ww, nq, b, background, acc[t])
 
     def sweep(b):
         acc[...] = 0.0
-        for s, entries in _prefetched(read, len(shards)):
-            p0, p1 = shards[s]
-            gather_pairs(entries, vis.pairs, p0, p1, layout[s][0], nq, vis.offsets, wdir, b, background, acc)
+        with concurrent.futures.ThreadPoolExecutor(max_workers=threads) as pool:
+            for f in [pool.submit(worker, t, b) for t in range(threads)]:
+                f.result()
         b_new = np.empty_like(b)
         finish_jacobi(acc, emit, rho, scale, b_new)
         return b_new
 
-    return sweep, f"{len(shards)} shards of {pps} direction pairs"
+    return sweep, f"{len(shards)} shards of {pps} direction pairs ({len(work)} chunks)"
 
 
 # ----------------------------------------------------------------------------

@@ -199,11 +199,12 @@ def create_visibility(group, rows, width, chunk_voxels, key, attrs):
 
 
 def create_lines(group, shards, width, pairs_per_shard, n_pairs, chunk_entries, key, attrs):
-    """Create the parallel store: ``visibility/lines`` (S, E) int32 and ``visibility/line_counts`` (P, 2).
+    """Create the parallel store: ``visibility/lines`` (S, E) int32, ``visibility/line_counts`` (P, 2)
+    and ``visibility/line_heads`` (S, K, 2).
 
     Row ``s`` of ``lines`` holds shard s's entries (a prefix: its length is
     the sum of its pairs' counts); chunks past it are never written and take
-    no disk.  Each shard writes its own chunks of both arrays.
+    no disk.  Each shard writes its own chunks of all three arrays.
     """
     from pipeline.schema import lines_codec
 
@@ -213,11 +214,19 @@ def create_lines(group, shards, width, pairs_per_shard, n_pairs, chunk_entries, 
         "visibility/line_counts", shape=(n_pairs, 2), dtype="int64", chunks=(pairs_per_shard, 2), fill_value=-1,
         overwrite=True, attributes={"dims": ["P", "2"], **common},
     )
+    chunk = min(chunk_entries, max(width, 1))
+    # per chunk of each shard row: the voxel of its first entry and how many
+    # of that voxel's entries lie in the chunks before (workers.parallel_lines.voxel_major)
+    group.create_array(
+        "visibility/line_heads", shape=(shards, -(-max(width, 1) // chunk), 2), dtype="int64",
+        chunks=(1, -(-max(width, 1) // chunk), 2), fill_value=-1, overwrite=True,
+        attributes={"dims": ["S", "K", "2"], **common},
+    )
     lines = group.create_array(
         spec.name,
         shape=(shards, width),
         dtype=spec.dtype,
-        chunks=(1, min(chunk_entries, max(width, 1))),
+        chunks=(1, chunk),
         compressors=lines_codec(),
         fill_value=0,
         overwrite=True,
@@ -326,12 +335,10 @@ def visibility_rows(group):
     for s in range(lines.shape[0]):
         p0, p1 = s * pps, min(len(pairs), (s + 1) * pps)
         entries = np.asarray(lines[s, : int(counts[p0:p1].sum())], np.int64)
-        pos = 0
-        for j in range(p0, p1):
-            dot = dots[:, pairs[j, 0]]
-            for k, xs in enumerate((np.flatnonzero(dot > 0), np.flatnonzero(dot < 0))):
-                d = pairs[j, k]
-                hits = entries[pos : pos + counts[j, k]]
-                pos += counts[j, k]
-                rows[xs, col[xs, d]] = hits
+        # voxel-major: each voxel's entries for the pairs with v . n != 0, in pair order
+        d = dots[:, pairs[p0:p1, 0]]  # (N, pairs)
+        xs, js = np.nonzero(d)  # row-major: voxel by voxel, pairs in order
+        side = (d[xs, js] < 0).astype(np.int64)
+        dirs = pairs[p0 + js, side]
+        rows[xs, col[xs, dirs]] = entries
     return rows

@@ -19,8 +19,9 @@ from workers.parallel_lines import (
     pair_counts,
     stream_starts,
     trace_pairs,
+    voxel_major,
 )
-from workers.propagate import direction_weights, finish_jacobi, gather_pairs, jacobi_rows, weight_scales
+from workers.propagate import direction_weights, finish_jacobi, gather_chunk, jacobi_rows, pair_weights, weight_scales
 from workers.sphere import discrete_sphere
 from workers.visibility import front_counts
 
@@ -43,11 +44,14 @@ def trace_all(ijk, nq, crease, dims, offsets, threads=2):
     starts, total = stream_starts(counts)
     entries = trace_pairs(*neighbour_lists(children, depth, dims, ijk, nq), dims, ijk, nq, crease, offsets, pairs, 0, len(pairs),
                           *axis_layouts(ijk, dims), starts, total, threads)
+    # each pair's stream holds I(x, v) for v . n_x > 0 and I(x, -v) for v . n_x < 0, in id order
     out = {}
     for j in range(len(pairs)):
-        for k in range(2):
-            a = starts[j, k]
-            out[j, k] = entries[a : a + counts[j, k]].astype(np.int64)
+        dot = nq.astype(np.int64) @ offsets[pairs[j, 0]].astype(np.int64)
+        stream = entries[starts[j] : starts[j] + counts[j].sum()].astype(np.int64)
+        side = dot[dot != 0]
+        out[j, 0], out[j, 1] = stream[side > 0], stream[side < 0]
+    assert starts[-1] + counts[-1].sum() == total
     return pairs, counts, entries, out
 
 
@@ -181,12 +185,15 @@ def test_parallel_pass_is_integer_only():
         assert types and not any("float" in t or "complex" in t for t in types), types
 
 
-def test_gather_pairs_equals_the_row_sweep():
-    # the same I(x, v) laid out as the walk's rows gives the same Jacobi sweep
+@pytest.mark.parametrize("chunk", [37, 4096, 1 << 20])
+def test_chunk_gather_equals_the_row_sweep(chunk):
+    # the same I(x, v) laid out as the walk's rows gives the same Jacobi sweep,
+    # also when the stored chunks cut voxel rows (37 entries: most chunks do)
     ijk, nq, crease, ids = random_scene(5)
     n = len(ijk)
     offsets, solid = discrete_sphere(4)
     pairs, counts, entries, got = trace_all(ijk, nq, crease, ids.shape, offsets)
+    starts, _ = stream_starts(counts)
     width = int(front_counts(nq, offsets).max())
     rows = np.full((n, width), -2, np.int32)
     fill = np.zeros(n, np.int64)
@@ -210,9 +217,47 @@ def test_gather_pairs_equals_the_row_sweep():
     wdir = direction_weights(offsets, solid)
     want = np.empty_like(b)
     jacobi_rows(rows, 0, nq, offsets, wdir, scale, emit, rho, background, b, want)
+    # two shards of pairs, as the stage stores them, each gathered chunk by chunk
     acc = np.zeros((2, n, 3))
-    starts, _ = stream_starts(counts)
-    gather_pairs(entries, pairs, 0, len(pairs), starts, nq, offsets, wdir, b, background, acc)
+    half = len(pairs) // 2
+    for t, (p0, p1) in enumerate(((0, half), (half, len(pairs)))):
+        c = pair_counts(nq, offsets, pairs, p0, p1)
+        st, total = stream_starts(c)
+        streams = entries[starts[p0] : starts[p0] + total]
+        stored, heads = voxel_major(streams, st, nq, offsets, pairs, p0, p1, chunk, 2)
+        vv, ww = pair_weights(pairs, p0, p1, offsets, wdir)
+        for k in range(len(heads)):
+            part = stored[k * chunk : (k + 1) * chunk]
+            gather_chunk(part, len(part), heads[k, 0], heads[k, 1], vv, ww, nq, b, background, acc[t])
     got_b = np.empty_like(b)
     finish_jacobi(acc, emit, rho, scale, got_b)
     assert np.allclose(got_b, want, rtol=1e-12, atol=1e-12)
+
+
+@pytest.mark.parametrize("threads", [1, 3])
+def test_voxel_major_is_each_voxels_row_in_pair_order(threads):
+    ijk, nq, crease, ids = random_scene(6)
+    offsets, _ = discrete_sphere(5)
+    pairs, counts, entries, got = trace_all(ijk, nq, crease, ids.shape, offsets)
+    starts, total = stream_starts(counts)
+    chunk = 53
+    stored, heads = voxel_major(entries, starts, nq, offsets, pairs, 0, len(pairs), chunk, threads)
+    # restated: walk the voxels, and for each the pairs in order, taking the
+    # next entry of that pair's v or -v stream
+    nxt = {key: 0 for key in got}
+    want = []
+    for x in range(len(ijk)):
+        for j in range(len(pairs)):
+            dot = int(offsets[pairs[j, 0]].astype(np.int64) @ nq[x].astype(np.int64))
+            if dot:
+                side = 0 if dot > 0 else 1
+                want.append(got[j, side][nxt[j, side]])
+                nxt[j, side] += 1
+    assert stored.tolist() == want and len(want) == total
+    # each chunk's head: the voxel of its first entry, and that voxel's entries before it
+    row_of = np.repeat(np.arange(len(ijk)), [sum(int(offsets[p].astype(np.int64) @ nq[x]) != 0 for p in pairs[:, 0])
+                                             for x in range(len(ijk))])
+    assert len(heads) == -(-total // chunk)
+    for k, (x, skip) in enumerate(heads):
+        assert row_of[k * chunk] == x
+        assert skip == k * chunk - np.searchsorted(row_of, x)

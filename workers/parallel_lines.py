@@ -32,13 +32,19 @@ Own-surface rule and first step.  The same rules as the walk, with the walk's
   (more than half a voxel, any depth on a crease), x sees the occupied
   neighbour facing the line most squarely (``workers.lines._blocking_neighbour``).
 
-Layout of the output (one shard = a batch of direction pairs): for each pair
-``(v, -v)`` in batch order, the hits of direction v for every voxel x with
-``v . nq_x > 0`` in id order, then those of -v for every x with ``v . nq_x <
-0`` (voxel ids, MISS for the background).  Ids, not deltas between
-consecutive hits: neighbouring voxels often see the very same voxel, and lz4
-finds those repeats in ids better than in deltas (2.35x against 1.72x on the
-living room at scale 1/8).
+Layout of the output (one shard = a batch of direction pairs).  The pass
+traces pair by pair (:func:`trace_pairs`: one stream a pair over every voxel
+not tangent to v, I(x, v) where ``v . nq_x > 0``, I(x, -v) where ``< 0``),
+and :func:`voxel_major` then turns the streams into the stored layout: for
+each voxel x in id order, its entries for the shard's pairs in pair order
+(the pairs with ``v . nq_x != 0``), so a shard row is the walk's rows cut to
+the shard's directions.  Voxel-major because neighbouring directions of one
+voxel often see the very same voxel: lz4 finds those repeats, and the store
+is 29% smaller than with the pair streams stored one after the other
+(living room at scale 1/8).  The propagation then reads a chunk as a run of
+whole or partial rows, gathered straight after decoding while it is in
+cache.  Ids, not deltas between consecutive hits: lz4 finds the repeats in
+ids better than in deltas (2.35x against 1.72x on the pair streams).
 """
 
 import numpy as np
@@ -436,8 +442,8 @@ def trace_pairs(nb_start, nb_ids, dims, ijk, nq, crease, offsets, pairs, p0, p1,
     dims : (3,) int64; ijk, nq : (N, 3) int32; crease : (N,) int8
     offsets : (D, 3) int32 directions; pairs : (P, 2) int32 from :func:`direction_pairs`
     order, row_start, row_b, slab_row : from :func:`axis_layouts`
-    starts : (p1 - p0, 2) int64, first entry of each stream in the output
-        (exclusive prefix sum of :func:`pair_counts`, row-major); total : int, all entries
+    starts : (p1 - p0,) int64, first entry of each pair's stream in the output,
+        from :func:`stream_starts`; total : int, all entries
     threads : int, pairs are dealt round-robin to this many workers, each
         with its own scratch (deterministic output whatever the scheduling)
 
@@ -461,25 +467,98 @@ def trace_pairs(nb_start, nb_ids, dims, ijk, nq, crease, offsets, pairs, p0, p1,
             v2 = np.int64(offsets[d, 2])
             A, B, C, a, b, c, sB, sC = line_frame(v0, v1, v2)
             link_lines(v0, v1, v2, dims, ijk, order[A], row_start[A], row_b[A], slab_row[A], last, nxt, prv, rem)
-            pos_p = starts[j, 0]
-            pos_m = starts[j, 1]
+            pos = starts[j]
             for x in range(n):
                 dot = v0 * nq[x, 0] + v1 * nq[x, 1] + v2 * nq[x, 2]
                 if dot > 0:
                     h = _resolve(x, True, v0, v1, v2, nxt, rem, ijk, nq, crease, nb_start, nb_ids, A, B, C,
                                  a, b, c, sB, sC)
-                    entries[pos_p] = h
-                    pos_p += 1
+                    entries[pos] = h
+                    pos += 1
                 elif dot < 0:
                     h = _resolve(x, False, -v0, -v1, -v2, prv, rem, ijk, nq, crease, nb_start, nb_ids, A, B, C,
                                  a, b, c, sB, sC)
-                    entries[pos_m] = h
-                    pos_m += 1
+                    entries[pos] = h
+                    pos += 1
     return entries
 
 
 def stream_starts(counts):
-    """``(starts (P, 2) int64, total)`` of the streams of a shard from :func:`pair_counts`."""
-    flat = np.asarray(counts, np.int64).reshape(-1)
-    starts = np.concatenate([[0], np.cumsum(flat)[:-1]]) if len(flat) else flat
-    return starts.reshape(-1, 2), int(flat.sum())
+    """``(starts (P,) int64, total)``: first entry of each pair's stream in a shard, from :func:`pair_counts`."""
+    per_pair = np.asarray(counts, np.int64).reshape(-1, 2).sum(axis=1)
+    starts = np.concatenate([[0], np.cumsum(per_pair)[:-1]]).astype(np.int64) if len(per_pair) else per_pair
+    return starts, int(per_pair.sum())
+
+
+@kernel(parallel=True)
+def voxel_major(entries, starts, nq, offsets, pairs, p0, p1, chunk, threads):
+    """The stored layout of a shard from the pair streams of :func:`trace_pairs`.
+
+    Parameters
+    ----------
+    entries : (E,) int32, the streams; starts : (p1 - p0,) int64 from :func:`stream_starts`
+    nq : (N, 3) int, offsets : (D, 3) int32, pairs : (P, 2) int32
+    chunk : int, entries per stored chunk; threads : int, voxel ranges traced in parallel
+
+    Returns
+    -------
+    rows : (E,) int32, for each voxel in id order its entries for pairs
+        ``p0 .. p1-1`` with ``v . nq_x != 0``, in pair order.
+    heads : (ceil(E / chunk), 2) int64, for each chunk the voxel of its first
+        entry and how many of that voxel's entries lie in earlier chunks.
+    """
+    n = nq.shape[0]
+    m = p1 - p0
+    vv = np.empty((m, 3), np.int64)
+    for j in range(m):
+        for a in range(3):
+            vv[j, a] = offsets[pairs[p0 + j, 0], a]
+    bounds = np.linspace(0, n, threads + 1).astype(np.int64)
+    # entries of each voxel, and of each pair inside each voxel range
+    per_voxel = np.zeros(n, np.int64)
+    per_range = np.zeros((threads, m), np.int64)
+    for t in prange(threads):
+        for x in range(bounds[t], bounds[t + 1]):
+            c = 0
+            for j in range(m):
+                if vv[j, 0] * nq[x, 0] + vv[j, 1] * nq[x, 1] + vv[j, 2] * nq[x, 2] != 0:
+                    per_range[t, j] += 1
+                    c += 1
+            per_voxel[x] = c
+    row_start = np.zeros(n + 1, np.int64)
+    for x in range(n):
+        row_start[x + 1] = row_start[x] + per_voxel[x]
+    total = row_start[n]
+    rows = np.empty(total, np.int32)
+    # Voxels in blocks whose rows fill about 1 MB, and in each block the
+    # pairs one after the other: each pair's entries are read in a run and
+    # written into rows that stay in cache (7% faster than running over the
+    # voxels with all m streams in step, at scale 1/8: 0.17 s a shard of
+    # 167 pairs on 2 threads, against 1.3 s for tracing it).
+    block = max(64, (1 << 18) // max(m, 1))
+    for t in prange(threads):
+        pos = np.empty(m, np.int64)  # next entry of each stream, from this range's first voxel on
+        for j in range(m):
+            pos[j] = starts[j]
+            for u in range(t):
+                pos[j] += per_range[u, j]
+        fill = np.empty(block, np.int64)
+        for xb in range(bounds[t], bounds[t + 1], block):
+            xe = min(xb + block, bounds[t + 1])
+            for x in range(xb, xe):
+                fill[x - xb] = row_start[x]
+            for j in range(m):
+                for x in range(xb, xe):
+                    if vv[j, 0] * nq[x, 0] + vv[j, 1] * nq[x, 1] + vv[j, 2] * nq[x, 2] != 0:
+                        rows[fill[x - xb]] = entries[pos[j]]
+                        fill[x - xb] += 1
+                        pos[j] += 1
+    n_chunks = (total + chunk - 1) // chunk
+    heads = np.empty((n_chunks, 2), np.int64)
+    for c in range(n_chunks):
+        # the last voxel whose row starts at or before the chunk's first
+        # entry (empty rows share their start with the next one)
+        x = np.searchsorted(row_start, c * chunk, side="right") - 1
+        heads[c, 0] = x
+        heads[c, 1] = c * chunk - row_start[x]
+    return rows, heads

@@ -137,63 +137,38 @@ def direction_weights(offsets, solid_angle):
     return solid_angle / np.sqrt((offsets.astype(np.float64) ** 2).sum(axis=1))
 
 
-# Pairs a worker reads in step in one pass over the voxels (two streams
-# each): enough that the voxel's sum stays in registers over many entries,
-# few enough that the streams' read positions stay in the prefetchers' reach
-# (at scale 1/8 a shard has 167 pairs, 84 a thread: one pass over all of
-# them was slower than the old per-entry accumulation).
-PAIR_GROUP = 12
+def pair_weights(pairs, p0, p1, offsets, wdir):
+    """``(v (P, 3) int64, w (P, 2) float64)`` of a shard's pairs, for :func:`gather_chunk`.
+
+    ``w[j] = (A(v) / |v|, -A(-v) / |v|)``: times ``v . n`` (positive on the
+    side of v, negative on the side of -v) it is the weight of the entry.
+    """
+    first, second = pairs[p0:p1, 0], pairs[p0:p1, 1]
+    return offsets[first].astype(np.int64), np.stack([wdir[first], -wdir[second]], axis=1)
 
 
-@kernel(parallel=True)
-def gather_pairs(entries, pairs, p0, p1, starts, nq, offsets, wdir, b, background, acc):
-    """Add one shard of direction pairs to the gather ``acc`` (parallel-lines store).
+@kernel
+def gather_chunk(rows, count, x0, skip, vv, ww, nq, b, background, acc):
+    """Add one decoded chunk of a parallel-lines shard to the gather ``acc``.
 
-    ``acc[t, x] += sum_v w(x, v) B(I(x, v))`` over the directions of pairs
-    ``p0 .. p1-1``, pairs dealt round-robin to ``t = 0 .. T-1`` (one slab of
-    ``acc`` per worker: no two threads add into the same voxel).  Each worker
-    runs over the voxels once per group of ``PAIR_GROUP`` of its pairs and,
-    for each voxel, over the group, reading each pair's two streams in step:
-    the voxel's sum stays in registers and ``acc`` is touched once per voxel
-    and group, not once per entry.
+    The chunk holds ``count`` entries of the shard's voxel-major rows
+    (``workers.parallel_lines.voxel_major``), starting ``skip`` entries into
+    the row of voxel ``x0``.  ``acc[x] += sum_v w(x, v) B(I(x, v))`` over the
+    chunk's entries; a row cut by a chunk boundary is summed in two parts.
+    Serial: the propagation runs one call per decoded chunk in each of its
+    threads, straight after decoding, while the chunk is still in cache.
 
     Parameters
     ----------
-    entries : (E,) int32, the shard's streams of hit ids (``workers.parallel_lines``)
-    pairs : (P, 2) int32 sphere indices of each pair (v, -v)
-    starts : (p1 - p0, 2) int64, first entry of each stream
-    nq : (N, 3) int32, offsets : (D, 3) int32, wdir : (D,) float64 (``A(v) / |v|``)
-    b : (N, 3) float64 radiosity read by this sweep, background : (3,) float64
-    acc : (T, N, 3) float64, accumulated in place
+    rows : (>= count,) int32 hit ids, count : int, x0 : int, skip : int
+    vv : (P, 3) int64, ww : (P, 2) float64, from :func:`pair_weights`
+    nq : (N, 3) int, b : (N, 3) float64 radiosity read by this sweep
+    background : (3,) float64, acc : (N, 3) float64, accumulated in place
     """
-    threads = acc.shape[0]
-    npairs = p1 - p0
-    for t in prange(threads):
-        mine = np.arange(t, npairs, threads)
-        for g0 in range(0, len(mine), PAIR_GROUP):
-            _gather_group(entries, pairs, p0, starts, mine[g0 : g0 + PAIR_GROUP], nq, offsets, wdir, b, background,
-                          acc[t])
-
-
-@kernel(inline="always")
-def _gather_group(entries, pairs, p0, starts, group, nq, offsets, wdir, b, background, acc):
-    # one pass over the voxels for the pairs p0 + group (see gather_pairs)
-    n = nq.shape[0]
-    m = len(group)
-    pos = np.empty((m, 2), np.int64)  # next entry of each of the group's streams
-    vv = np.empty((m, 3), np.int64)
-    ww = np.empty((m, 2), np.float64)
-    for i in range(m):
-        pos[i, 0] = starts[group[i], 0]
-        pos[i, 1] = starts[group[i], 1]
-        dp = pairs[p0 + group[i], 0]
-        dm = pairs[p0 + group[i], 1]
-        vv[i, 0] = offsets[dp, 0]
-        vv[i, 1] = offsets[dp, 1]
-        vv[i, 2] = offsets[dp, 2]
-        ww[i, 0] = wdir[dp]
-        ww[i, 1] = wdir[dm]
-    for x in range(n):
+    m = vv.shape[0]
+    k = 0
+    x = x0
+    while k < count:
         n0 = np.int64(nq[x, 0])
         n1 = np.int64(nq[x, 1])
         n2 = np.int64(nq[x, 2])
@@ -201,22 +176,23 @@ def _gather_group(entries, pairs, p0, starts, group, nq, offsets, wdir, b, backg
         a1 = 0.0
         a2 = 0.0
         for i in range(m):
-            # x is in the stream of v (v . n > 0) or of -v (< 0), or in neither
+            # x has an entry for pair i unless v is tangent to it (v . n = 0):
+            # I(x, v) for v . n > 0, I(x, -v) for v . n < 0
             dot = vv[i, 0] * n0 + vv[i, 1] * n1 + vv[i, 2] * n2
-            if dot > 0:
-                k = pos[i, 0]
-                pos[i, 0] = k + 1
-                w = dot * ww[i, 0]
-            elif dot < 0:
-                k = pos[i, 1]
-                pos[i, 1] = k + 1
-                w = -dot * ww[i, 1]
-            else:
+            if dot == 0:
                 continue
-            a0, a1, a2 = _add_hit(a0, a1, a2, w, entries[k], b, background)
+            if skip > 0:  # in the previous chunk
+                skip -= 1
+                continue
+            if k == count:  # in the next chunk
+                break
+            w = dot * (ww[i, 0] if dot > 0 else ww[i, 1])
+            a0, a1, a2 = _add_hit(a0, a1, a2, w, rows[k], b, background)
+            k += 1
         acc[x, 0] += a0
         acc[x, 1] += a1
         acc[x, 2] += a2
+        x += 1
 
 
 @kernel(parallel=True)
