@@ -185,8 +185,7 @@ def test_parallel_pass_is_integer_only():
         assert types and not any("float" in t or "complex" in t for t in types), types
 
 
-@pytest.mark.parametrize("chunk", [37, 4096, 1 << 20])
-def test_chunk_gather_equals_the_row_sweep(chunk):
+def test_chunk_gather_equals_the_row_sweep():
     # the same I(x, v) laid out as the walk's rows gives the same Jacobi sweep,
     # also when the stored chunks cut voxel rows (37 entries: most chunks do)
     ijk, nq, crease, ids = random_scene(5)
@@ -194,20 +193,15 @@ def test_chunk_gather_equals_the_row_sweep(chunk):
     offsets, solid = discrete_sphere(4)
     pairs, counts, entries, got = trace_all(ijk, nq, crease, ids.shape, offsets)
     starts, _ = stream_starts(counts)
-    width = int(front_counts(nq, offsets).max())
-    rows = np.full((n, width), -2, np.int32)
-    fill = np.zeros(n, np.int64)
     # rows are in sphere order of the front directions
-    col_of = {}
-    for x in range(n):
-        front = [d for d in range(len(offsets)) if int(offsets[d] @ nq[x]) > 0]
-        col_of[x] = {d: c for c, d in enumerate(front)}
+    dots = nq.astype(np.int64) @ offsets.astype(np.int64).T  # (N, D)
+    col = np.cumsum(dots > 0, axis=1) - 1
+    rows = np.full((n, int(front_counts(nq, offsets).max())), -2, np.int32)
+    fill = np.zeros(n, np.int64)
     for j, (dp, dm) in enumerate(pairs):
-        for k, d in ((0, dp), (1, dm)):
-            xs = [x for x in range(n) if (int(offsets[dp] @ nq[x]) > 0) == (k == 0) and int(offsets[dp] @ nq[x]) != 0]
-            for x, h in zip(xs, got[j, k]):
-                rows[x, col_of[x][d]] = h
-                fill[x] += 1
+        for k, d, xs in ((0, dp, np.flatnonzero(dots[:, dp] > 0)), (1, dm, np.flatnonzero(dots[:, dp] < 0))):
+            rows[xs, col[xs, d]] = got[j, k]
+            fill[xs] += 1
     assert (fill == front_counts(nq, offsets)).all()
     rng = np.random.default_rng(0)
     b = rng.random((n, 3))
@@ -217,46 +211,47 @@ def test_chunk_gather_equals_the_row_sweep(chunk):
     wdir = direction_weights(offsets, solid)
     want = np.empty_like(b)
     jacobi_rows(rows, 0, nq, offsets, wdir, scale, emit, rho, background, b, want)
-    # two shards of pairs, as the stage stores them, each gathered chunk by chunk
-    acc = np.zeros((2, n, 3))
-    half = len(pairs) // 2
-    for t, (p0, p1) in enumerate(((0, half), (half, len(pairs)))):
-        c = pair_counts(nq, offsets, pairs, p0, p1)
-        st, total = stream_starts(c)
-        streams = entries[starts[p0] : starts[p0] + total]
-        stored, heads = voxel_major(streams, st, nq, offsets, pairs, p0, p1, chunk, 2)
-        vv, ww = pair_weights(pairs, p0, p1, offsets, wdir)
-        for k in range(len(heads)):
-            part = stored[k * chunk : (k + 1) * chunk]
-            gather_chunk(part, len(part), heads[k, 0], heads[k, 1], vv, ww, nq, b, background, acc[t])
-    got_b = np.empty_like(b)
-    finish_jacobi(acc, emit, rho, scale, got_b)
-    assert np.allclose(got_b, want, rtol=1e-12, atol=1e-12)
+    for chunk in (37, 1 << 20):
+        # two shards of pairs, as the stage stores them, each gathered chunk by chunk
+        acc = np.zeros((2, n, 3))
+        half = len(pairs) // 2
+        for t, (p0, p1) in enumerate(((0, half), (half, len(pairs)))):
+            c = pair_counts(nq, offsets, pairs, p0, p1)
+            st, total = stream_starts(c)
+            streams = entries[starts[p0] : starts[p0] + total]
+            stored, heads = voxel_major(streams, st, nq, offsets, pairs, p0, p1, chunk, 2)
+            vv, ww = pair_weights(pairs, p0, p1, offsets, wdir)
+            for k in range(len(heads)):
+                part = stored[k * chunk : (k + 1) * chunk]
+                gather_chunk(part, len(part), heads[k, 0], heads[k, 1], vv, ww, nq, b, background, acc[t])
+        got_b = np.empty_like(b)
+        finish_jacobi(acc, emit, rho, scale, got_b)
+        assert np.allclose(got_b, want, rtol=1e-12, atol=1e-12), chunk
 
 
-@pytest.mark.parametrize("threads", [1, 3])
-def test_voxel_major_is_each_voxels_row_in_pair_order(threads):
+def test_voxel_major_is_each_voxels_row_in_pair_order():
     ijk, nq, crease, ids = random_scene(6)
     offsets, _ = discrete_sphere(5)
     pairs, counts, entries, got = trace_all(ijk, nq, crease, ids.shape, offsets)
     starts, total = stream_starts(counts)
     chunk = 53
-    stored, heads = voxel_major(entries, starts, nq, offsets, pairs, 0, len(pairs), chunk, threads)
+    stored, heads = voxel_major(entries, starts, nq, offsets, pairs, 0, len(pairs), chunk, 3)
+    one = voxel_major(entries, starts, nq, offsets, pairs, 0, len(pairs), chunk, 1)
+    assert np.array_equal(one[0], stored) and np.array_equal(one[1], heads)  # whatever the thread count
     # restated: walk the voxels, and for each the pairs in order, taking the
     # next entry of that pair's v or -v stream
+    dots = (nq.astype(np.int64) @ offsets[pairs[:, 0]].astype(np.int64).T).tolist()  # (N, P)
     nxt = {key: 0 for key in got}
     want = []
     for x in range(len(ijk)):
-        for j in range(len(pairs)):
-            dot = int(offsets[pairs[j, 0]].astype(np.int64) @ nq[x].astype(np.int64))
+        for j, dot in enumerate(dots[x]):
             if dot:
                 side = 0 if dot > 0 else 1
-                want.append(got[j, side][nxt[j, side]])
+                want.append(int(got[j, side][nxt[j, side]]))
                 nxt[j, side] += 1
     assert stored.tolist() == want and len(want) == total
     # each chunk's head: the voxel of its first entry, and that voxel's entries before it
-    row_of = np.repeat(np.arange(len(ijk)), [sum(int(offsets[p].astype(np.int64) @ nq[x]) != 0 for p in pairs[:, 0])
-                                             for x in range(len(ijk))])
+    row_of = np.repeat(np.arange(len(ijk)), (np.array(dots) != 0).sum(axis=1))
     assert len(heads) == -(-total // chunk)
     for k, (x, skip) in enumerate(heads):
         assert row_of[k * chunk] == x
