@@ -12,8 +12,8 @@ import concurrent.futures
 import hashlib
 import math
 import os
-import threading
 import time
+import types
 from dataclasses import dataclass
 
 import numpy as np
@@ -45,7 +45,7 @@ from workers.voxelize import voxelize
 # an older walk must not be reused.
 VISIBILITY_VERSION = "walk-4"
 # The same for the parallel-lines pass (workers/parallel_lines.py).
-PARALLEL_VERSION = "parallel-4"  # 4: one merged stream per pair
+PARALLEL_VERSION = "parallel-4"  # 4: voxel-major rows, visibility/line_heads
 # Parallel method, pairs_per_shard = 0: about this many entries per task
 # (64 MB of int32 before compression), so a task's output fits in memory
 # next to the scene while a shard still takes seconds, not minutes.
@@ -792,7 +792,11 @@ def _lines_sweep(job, vox, vis, wdir, scale, emit, rho, background):
     codec = _blosc_for(lines)
     acc = np.zeros((threads, vox.n, 3))
     nq = vox.nq.astype(np.int16)  # read once per chunk: half the bytes
-    inputs = threading.local()  # each thread's reused buffer of compressed bytes
+    # each thread's buffers, kept from sweep to sweep (decoding into fresh
+    # memory is slower, page faults included): the decoded chunk, and the
+    # compressed bytes (``_read_into_reused`` grows ``.buf`` when needed)
+    outs = [np.empty(chunk, np.int32) for _ in range(threads)]
+    inputs = [types.SimpleNamespace(buf=None) for _ in range(threads)]
 
     def worker(t, b):
         # Thread t takes every T-th chunk in write order, decodes each into
@@ -802,12 +806,12 @@ def _lines_sweep(job, vox, vis, wdir, scale, emit, rho, background):
         # GIL, so the threads run on all cores.  Chunks are dealt, not
         # claimed: which slab of acc adds which chunk, and so the rounding
         # of B, must not depend on timing (resumed jobs end bit for bit).
-        out = np.empty(chunk, np.int32)
+        out = outs[t]
         for i in range(t, len(work), threads):
             s, k, n_k = work[i]
             path = folder / str(s) / str(k)
             if codec is not None and path.is_file():
-                codec.decode(_read_into_reused(path, inputs), out=out)
+                codec.decode(_read_into_reused(path, inputs[t]), out=out)
                 rows = out
             else:  # stored some other way (or a chunk zarr left unwritten): through zarr
                 rows = np.asarray(lines[s, k * chunk : k * chunk + n_k])
