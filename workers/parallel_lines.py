@@ -39,9 +39,9 @@ and :func:`voxel_major` then turns the streams into the stored layout: for
 each voxel x in id order, its entries for the shard's pairs in pair order
 (the pairs with ``v . nq_x != 0``), so a shard row is the walk's rows cut to
 the shard's directions.  Voxel-major because neighbouring directions of one
-voxel often see the very same voxel: lz4 finds those repeats, and the store
-is 29% smaller than with the pair streams stored one after the other
-(living room at scale 1/8).  The propagation then reads a chunk as a run of
+voxel often see the very same voxel: lz4 finds those repeats (living room at
+scale 1/8, same job: 587 MB against 805 MB with one stream a pair stored
+after the other, and 775 MB with one stream a direction).  The propagation then reads a chunk as a run of
 whole or partial rows, gathered straight after decoding while it is in
 cache.  Ids, not deltas between consecutive hits: lz4 finds the repeats in
 ids better than in deltas (2.35x against 1.72x on the pair streams).
@@ -498,7 +498,7 @@ def voxel_major(entries, starts, nq, offsets, pairs, p0, p1, chunk, threads):
     ----------
     entries : (E,) int32, the streams; starts : (p1 - p0,) int64 from :func:`stream_starts`
     nq : (N, 3) int, offsets : (D, 3) int32, pairs : (P, 2) int32
-    chunk : int, entries per stored chunk; threads : int, voxel ranges traced in parallel
+    chunk : int, entries per stored chunk; threads : int, voxel ranges transposed in parallel
 
     Returns
     -------
