@@ -42,6 +42,18 @@ def open_client(workers: int = 0, scheduler: str | None = None):
         finally:
             client.close()
         return
+    with local_cluster(workers) as cluster:
+        client = Client(cluster)
+        try:
+            yield client
+        finally:
+            client.close()
+
+
+@contextlib.contextmanager
+def local_cluster(workers: int = 0):
+    """Yield the project's LocalCluster (closed on exit): ``workers`` processes (0: one per core),
+    one dask thread and one numba thread each."""
     n = workers or default_workers()
     env = {"NUMBA_NUM_THREADS": "1", "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1"}
     with dask.config.set(
@@ -67,9 +79,7 @@ def open_client(workers: int = 0, scheduler: str | None = None):
             silence_logs=logging.ERROR,
             preload=["pipeline.worker_setup"],
         )
-        client = Client(cluster)
         try:
-            yield client
+            yield cluster
         finally:
-            client.close()
             cluster.close()

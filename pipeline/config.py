@@ -11,7 +11,7 @@ Keys (all documented in README.md, section "Configuration"):
 ``[scene]``            ``background = [r, g, b]`` exitance seen by lines that leave the grid
 ``[voxelization]``     ``resolution`` (voxels along the longest side of the scene bounds)
 ``[visibility]``       ``radius`` (R), ``method``, ``shard_voxels``, ``chunk_voxels``, ``pairs_per_shard``, ``chunk_entries``
-``[propagation]``      ``method``, ``max_iterations``, ``tolerance``, ``normalize_weights``, ``extrapolate``, ``anderson``
+``[propagation]``      ``method``, ``max_iterations``, ``tolerance``, ``normalize_weights``, ``direction_weights``, ``extrapolate``, ``anderson``
 ``[[cameras]]``        ``name``, ``position``, ``look_at``, ``up``, ``fov``, ``width``, ``height``
 ``[cluster]``          ``workers``, ``scheduler``
 """
@@ -92,6 +92,10 @@ class PropagationSpec:
     max_iterations: int = 200
     tolerance: float = 1e-3
     normalize_weights: bool = True
+    # weight of a direction: "voronoi" (the solid angle of the directions
+    # nearest to it, workers.sphere.voronoi_solid_angles) or "faces" (the
+    # paper's A(v), the solid angle of its frontier faces, biased near the axes)
+    direction_weights: str = "voronoi"
     extrapolate: bool = True
     # depth m of Anderson mixing (workers.accelerate.anderson_mix); 0: off.
     # When on it replaces the extrapolation.
@@ -296,6 +300,7 @@ def parse_config(raw: dict, source: Path) -> JobConfig:
         max_iterations=r.number("max_iterations", PropagationSpec.max_iterations, integer=True, lo=1),
         tolerance=r.number("tolerance", PropagationSpec.tolerance, lo=0.0, lo_open=True),
         normalize_weights=r.boolean("normalize_weights", PropagationSpec.normalize_weights),
+        direction_weights=r.string("direction_weights", PropagationSpec.direction_weights, choices=("voronoi", "faces")),
         extrapolate=r.boolean("extrapolate", PropagationSpec.extrapolate),
         anderson=r.number("anderson", PropagationSpec.anderson, integer=True, lo=0, hi=8),
     )
@@ -374,6 +379,7 @@ def dump_config(config: JobConfig) -> str:
         f"max_iterations = {p.max_iterations}",
         f"tolerance = {p.tolerance!r}",
         f"normalize_weights = {'true' if p.normalize_weights else 'false'}",
+        f'direction_weights = "{p.direction_weights}"',
         f"extrapolate = {'true' if p.extrapolate else 'false'}",
         f"anderson = {p.anderson}",
         "",

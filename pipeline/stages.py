@@ -37,7 +37,7 @@ from workers.lines import NORMAL_SCALE, quantize_normals
 from workers.octree import build_octree, depth_for, morton_order
 from workers.accelerate import anderson_mix, extrapolate, ratio_bounds, remaining_error
 from workers.propagate import direction_weights, gauss_seidel_rows, jacobi_rows, weight_scales
-from workers.sphere import discrete_sphere
+from workers.sphere import discrete_sphere, voronoi_solid_angles
 from workers.visibility import front_counts, trace_rows
 from workers.voxelize import voxelize
 
@@ -555,6 +555,8 @@ def propagation_key(vox: Voxels, vis: Visibility, config: JobConfig) -> str:
         vis.key, vox.material, vox.reflectance, vox.exitance, vox.emission_weight, config.scene.background, p.method,
         # anderson only when on: jobs without it keep the keys (and checkpoints) they had
         p.normalize_weights, p.extrapolate, *([("anderson", p.anderson)] if p.anderson else []),
+        # likewise the weights: jobs with the paper's keep their keys
+        *([("direction_weights", p.direction_weights)] if p.direction_weights != "faces" else []),
     )
 
 
@@ -566,8 +568,9 @@ def propagation_stage(config: JobConfig, job: JobDir, vox: Voxels, vis: Visibili
     rho = vox.reflectance[vox.material] if n else np.zeros((0, 3))
     background = np.asarray(config.scene.background, np.float64)
     jit.set_threads(os.cpu_count())
-    scale, sums = weight_scales(vox.nq, vis.offsets, vis.solid_angle, p.normalize_weights)
-    wdir = direction_weights(vis.offsets, vis.solid_angle)
+    solid = vis.solid_angle if p.direction_weights == "faces" else voronoi_solid_angles(vis.offsets)
+    scale, sums = weight_scales(vox.nq, vis.offsets, solid, p.normalize_weights)
+    wdir = direction_weights(vis.offsets, solid)
     # contraction factor of one sweep: the bound on the remaining error uses it
     q = float(np.max(rho.max(axis=1) * (1.0 if p.normalize_weights else sums))) if n else 0.0
 
@@ -797,6 +800,7 @@ def _lines_sweep(job, vox, vis, wdir, scale, emit, rho, background):
     # compressed bytes (``_read_into_reused`` grows ``.buf`` when needed)
     outs = [np.empty(chunk, np.int32) for _ in range(threads)]
     inputs = [types.SimpleNamespace(buf=None) for _ in range(threads)]
+    wbufs = [np.empty(max(1, pps), np.float64) for _ in range(threads)]  # a row's weights
 
     def worker(t, b):
         # Thread t takes every T-th chunk in write order, decodes each into
@@ -817,7 +821,7 @@ def _lines_sweep(job, vox, vis, wdir, scale, emit, rho, background):
                 rows = np.asarray(lines[s, k * chunk : k * chunk + n_k])
             vv, ww = weights[s]
             head = vis.heads[s, k]
-            gather_chunk(rows, n_k, int(head[0]), int(head[1]), vv, ww, nq, b, background, acc[t])
+            gather_chunk(rows, n_k, int(head[0]), int(head[1]), vv, ww, nq, b, background, acc[t], wbufs[t])
 
     def sweep(b):
         acc[...] = 0.0

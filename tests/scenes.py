@@ -85,21 +85,25 @@ def ff_coaxial_discs(r1, r2, a):
     return 0.5 * (s - math.sqrt(s * s - 4 * (R2 / R1) ** 2))
 
 
-def direction_quadrature(radius, normal, overlap):
+def direction_quadrature(radius, normal, overlap, weights="voronoi"):
     """A receiver's area-mean form factor with the pipeline's directions but no voxels.
 
     A receiver voxel with unit normal ``normal`` sees along each direction v
     of Sigma_R with weight ``w(v) = cos(theta) A(v)``, normalised over its
-    front hemisphere (``[propagation] normalize_weights``, the default).
+    front hemisphere (``[propagation] normalize_weights``, the default);
+    A(v) is v's Voronoi cell or, with ``weights="faces"``, the paper's
+    (``[propagation] direction_weights``).
     Averaged over the receiver, direction v hits the emitter from the
     fraction ``overlap(u)`` of the receiver (u = v / |v|, ``(D, 3)``).  As the
     voxels shrink at fixed R the pipeline's area-mean F therefore tends to
     ``sum_v w(v) overlap(v)``; its error against the exact F is the part of
     the pipeline's error that only a larger R removes.
     """
-    from workers.sphere import discrete_sphere
+    from workers.sphere import discrete_sphere, voronoi_solid_angles
 
     offsets, solid_angle = discrete_sphere(radius)
+    if weights == "voronoi":
+        solid_angle = voronoi_solid_angles(offsets)
     u = offsets / np.linalg.norm(offsets, axis=1)[:, None]
     c = u @ np.asarray(normal, np.float64)
     front = c > 0
@@ -107,17 +111,43 @@ def direction_quadrature(radius, normal, overlap):
     return float((w * overlap(u[front])).sum() / w.sum())
 
 
-def direction_quadrature_parallel_squares(radius, distance=1.0, side=1.0):
+def cone_weight_bias(offsets, solid_angle, around, half_angle_deg, n_axes=1000, spread_deg=6.0, seed=0):
+    """Mean relative error of a direction set's weights on a small light.
+
+    ``sum_v cos(theta) A(v)`` over the directions v of ``offsets`` inside a
+    cone (the irradiance of a uniform disc light, over its exact value
+    ``sin^2`` of the half angle), averaged over ``n_axes`` cone axes
+    scattered within ``spread_deg`` of ``around``: the bias of one light seen
+    from many receivers, without the aliasing of any one of them.
+    """
+    from workers.sphere import unit_directions
+
+    rng = np.random.default_rng(seed)
+    z = np.asarray(around, float) / np.linalg.norm(around)
+    # uniform on the cap: cos of the angle to z uniform, azimuth uniform
+    ct = rng.uniform(np.cos(np.radians(spread_deg)), 1.0, n_axes)
+    phi = rng.uniform(0.0, 2 * np.pi, n_axes)
+    e = np.cross(z, [1.0, 0.0, 0.0] if abs(z[0]) < 0.9 else [0.0, 1.0, 0.0])
+    e /= np.linalg.norm(e)
+    f = np.cross(z, e)
+    st = np.sqrt(1 - ct * ct)
+    axes = ct[:, None] * z + (st * np.cos(phi))[:, None] * e + (st * np.sin(phi))[:, None] * f
+    cos = axes @ unit_directions(offsets).T
+    c = np.cos(np.radians(half_angle_deg))
+    return float(np.mean(((solid_angle * cos) * (cos >= c)).sum(axis=1) / (1 - c * c) - 1))
+
+
+def direction_quadrature_parallel_squares(radius, distance=1.0, side=1.0, weights="voronoi"):
     """:func:`direction_quadrature` of :func:`parallel_squares` (receiver facing -z)."""
 
     def overlap(u):
         t = distance / -u[:, 2]
         return np.clip(1 - np.abs(u[:, 0] * t) / side, 0, None) * np.clip(1 - np.abs(u[:, 1] * t) / side, 0, None)
 
-    return direction_quadrature(radius, (0, 0, -1), overlap)
+    return direction_quadrature(radius, (0, 0, -1), overlap, weights)
 
 
-def direction_quadrature_perpendicular_squares(radius, side=1.0):
+def direction_quadrature_perpendicular_squares(radius, side=1.0, weights="voronoi"):
     """:func:`direction_quadrature` of :func:`perpendicular_squares` (receiver in y = 0 facing +y)."""
 
     def overlap(u):
@@ -129,10 +159,10 @@ def direction_quadrature_perpendicular_squares(radius, side=1.0):
         zmax = np.minimum(side, np.minimum(np.where(b > 0, side / np.maximum(b, 1e-300), np.inf), side / np.maximum(a, 1e-300)))
         return np.where(down, (zmax - a * zmax**2 / (2 * side)) / side, 0.0)
 
-    return direction_quadrature(radius, (0, 1, 0), overlap)
+    return direction_quadrature(radius, (0, 1, 0), overlap, weights)
 
 
-def direction_quadrature_coaxial_discs(radius, disc_radius=0.5, distance=0.5):
+def direction_quadrature_coaxial_discs(radius, disc_radius=0.5, distance=0.5, weights="voronoi"):
     """:func:`direction_quadrature` of :func:`coaxial_discs` (receiver facing -z): overlap of shifted discs."""
 
     def overlap(u):
@@ -141,7 +171,7 @@ def direction_quadrature_coaxial_discs(radius, disc_radius=0.5, distance=0.5):
         # lens area of two circles of radius r at distance shift, over pi r^2
         return (2 / np.pi) * (np.arccos(q) - q * np.sqrt(1 - q * q))
 
-    return direction_quadrature(radius, (0, 0, -1), overlap)
+    return direction_quadrature(radius, (0, 0, -1), overlap, weights)
 
 
 # ----------------------------------------------------------------------------
@@ -242,10 +272,11 @@ class Case:
         return resolution * self.feature / self.extent
 
 
-def config(case: Case, resolution, radius, source: Path, *, workers=2, tolerance=1e-6, method="walk"):
+def config(case: Case, resolution, radius, source: Path, *, workers=2, tolerance=1e-6, method="walk", weights="voronoi"):
     """The :class:`JobConfig` of a case at one (resolution, R); no cameras.
 
     method : the visibility method, "walk" (Gauss-Seidel sweeps) or "parallel" (Jacobi sweeps).
+    weights : ``[propagation] direction_weights``, "voronoi" or "faces".
     """
     raw = {
         "objects": [{"mesh": str(p), "material": m} for p, m in case.objects_at(resolution)],
@@ -254,7 +285,7 @@ def config(case: Case, resolution, radius, source: Path, *, workers=2, tolerance
         "voxelization": {"resolution": int(resolution)},
         "visibility": {"radius": float(radius), "method": method, "shard_voxels": 4096, "chunk_voxels": 1024},
         "propagation": {"method": "gauss-seidel" if method == "walk" else "jacobi", "max_iterations": 200,
-                        "tolerance": tolerance},
+                        "tolerance": tolerance, "direction_weights": weights},
         "cluster": {"workers": workers},
     }
     return parse_config(raw, Path(source) / f"{case.name}.toml")
@@ -425,11 +456,12 @@ def coaxial_discs(directory, radius=0.5, distance=0.5, segments=256, style="dela
     )
 
 
-def repropagate(job, emit, rho, tolerance=1e-9):
+def repropagate(job, emit, rho, tolerance=1e-9, weights="voronoi"):
     """Solve equation (3) again on a job's visibility store with other per-voxel E and rho, in numpy.
 
-    ``emit, rho : (N,)`` one channel.  Normalised weights and a black
-    background, like the pipeline's defaults.  For diagnostics: with ``emit``
+    ``emit, rho : (N,)`` one channel.  Normalised weights (Voronoi cells, or
+    the paper's faces with ``weights="faces"``) and a black background, like
+    the pipeline's defaults.  For diagnostics: with ``emit``
     the materials' E on every voxel (no emission weights), the result is the
     transport alone.
     """
@@ -439,6 +471,10 @@ def repropagate(job, emit, rho, tolerance=1e-9):
     nq = g["voxels/normal_int"][...].astype(np.float64)
     offsets = g["directions/offset"][...].astype(np.float64)
     solid = g["directions/solid_angle"][...]
+    if weights == "voronoi":
+        from workers.sphere import voronoi_solid_angles
+
+        solid = voronoi_solid_angles(g["directions/offset"][...])
     hits = visibility_rows(g)
     n = len(nq)
     u = offsets / np.linalg.norm(offsets, axis=1)[:, None]
@@ -579,12 +615,13 @@ def emission_factors(job):
     return {n: 1.0 for n in names}
 
 
-def run_case(case: Case, resolution, radius, out: Path, *, workers=2, method="walk") -> Result:
+def run_case(case: Case, resolution, radius, out: Path, *, workers=2, method="walk", weights="voronoi") -> Result:
     """Run the case through :func:`pipeline.run` into ``out`` and measure it."""
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
-    result = pipeline.run(config(case, resolution, radius, out, workers=workers, method=method), out / "job", verbose=False)
+    result = pipeline.run(config(case, resolution, radius, out, workers=workers, method=method, weights=weights), out / "job",
+                          verbose=False)
     seconds = time.perf_counter() - t0
     assert result.converged, f"{case.name}: propagation did not converge"
     measured, extra = case.measure(result.job_dir)

@@ -7,18 +7,22 @@ error measured at its setting (2-core VM, the code of the bench run), with a
 margin of about one percentage point: a change of either error component
 (see below) by that much fails the test.
 
-Two error components of opposite sign make up the form-factor error:
+Two error components make up the form-factor error:
 
 * the directions: the pipeline's F tends, as h -> 0 at fixed R, to a
-  quadrature over Sigma_R (:func:`scenes.direction_quadrature`), which is
-  biased low for an emitter seen around a coordinate axis (-1.8% at R = 16,
-  -1.1% at R = 24 for the squares at distance 1) and falls only with R;
-* the voxels: positive, falling with h (about +1.7% at 32 voxels across,
-  +0.9% at 64, +0.2% at 128, at R = 16).
+  quadrature over Sigma_R (:func:`scenes.direction_quadrature`).  With the
+  default Voronoi weights it is within 1% from R = 6 (+0.22% at R = 24 for
+  the squares at distance 1).  The paper's face weights are biased low for an
+  emitter seen around a coordinate axis (-1.8% at R = 16, -1.1% at R = 24)
+  and that bias falls only with R;
+* the voxels: positive, first order in h (squares at distance 0.5, R 16:
+  +2.3% at 32 voxels across, +1.5% at 48, +1.1% at 64): an emitter's voxel
+  layer is one voxel thick, and a line that crosses its rim cells' side
+  faces sees it.
 
-So at fixed resolution the error need not fall with R (they can cancel),
-and the convergence tests below pick settings where one component clearly
-dominates; the tables in the bench show both.
+With the face weights the two have opposite signs and partly cancel (the
+bounds before Voronoi weights were a point lower for that reason only); with
+Voronoi weights the voxel error is what remains, and it falls with h.
 """
 
 import math
@@ -70,21 +74,31 @@ def test_sphere_bands_face_inward_and_partition_the_sphere(tmp_path):
 
 
 def test_direction_quadrature_converges_with_R():
-    # the h -> 0 limit of the pipeline at fixed R: Sigma_R's weights alone.
-    # Measured: -6.29% (R 6), -2.73% (10), -1.82% (16), -1.12% (24), -0.92% (32)
-    # for the squares at distance 1: always low, falling about as 1/R.
+    # the h -> 0 limit of the pipeline at fixed R: Sigma_R's weights alone,
+    # for the squares at distance 1.  The paper's face weights are biased low
+    # for an emitter around an axis, measured -6.29% (R 6), -2.73% (10),
+    # -1.82% (16), -1.12% (24), -0.92% (32), falling about as 1/R.  Voronoi
+    # cells (the default) measured +0.82%, +0.84%, +0.24%, +0.22%, +0.10%.
     exact = scenes.ff_parallel_squares(1, 1, 1)
-    err = {r: scenes.direction_quadrature_parallel_squares(r) / exact - 1 for r in (6, 10, 16, 24, 32)}
-    assert all(e < 0 for e in err.values())
-    assert abs(err[6]) > abs(err[10]) > abs(err[16]) > abs(err[24]) > abs(err[32])
-    assert abs(err[32]) < 0.0125  # measured 0.92%
+    radii = (6, 10, 16, 24, 32)
+    faces = {r: scenes.direction_quadrature_parallel_squares(r, weights="faces") / exact - 1 for r in radii}
+    cells = {r: scenes.direction_quadrature_parallel_squares(r) / exact - 1 for r in radii}
+    assert all(e < 0 for e in faces.values())
+    assert abs(faces[6]) > abs(faces[10]) > abs(faces[16]) > abs(faces[24]) > abs(faces[32])
+    assert abs(faces[32]) < 0.0125  # measured 0.92%
+    assert all(abs(cells[r]) < 0.01 for r in radii) and abs(cells[32]) < 0.0025
+    assert all(abs(cells[r]) < abs(faces[r]) / 3 for r in (10, 16, 24, 32))
+    # the other two cases, at the default R = 20: faces +0.36% and -0.60%,
+    # cells -0.05% and +0.08%
+    assert abs(scenes.direction_quadrature_perpendicular_squares(20) / 0.200044 - 1) < 0.002
+    assert abs(scenes.direction_quadrature_coaxial_discs(20) / 0.381966 - 1) < 0.002
     # sanity of the overlap functions: a dense random direction set gives the exact values
     # (Monte Carlo noise about 0.2%)
     rng = np.random.default_rng(0)
     u = rng.normal(size=(2_000_000, 3))
     u /= np.linalg.norm(u, axis=1)[:, None]
 
-    def dense(radius, normal, overlap):
+    def dense(radius, normal, overlap, weights=None):
         c = u @ np.asarray(normal, float)
         return float((c[c > 0] * overlap(u[c > 0])).sum() / c[c > 0].sum())
 
@@ -108,13 +122,14 @@ def run(tmp_path_factory):
     root = tmp_path_factory.mktemp("analytic")
     cases, results = {}, {}
 
-    def go(key, resolution, radius, method="walk"):
+    def go(key, resolution, radius, method="walk", weights="voronoi"):
         if key not in cases:
             cases[key] = BUILDERS[key](root / key / "meshes")
-        k = (key, resolution, radius, method)
+        k = (key, resolution, radius, method, weights)
         if k not in results:
-            results[k] = scenes.run_case(cases[key], resolution, radius, root / key / f"res{resolution}-R{radius}-{method}",
-                                         method=method)
+            results[k] = scenes.run_case(cases[key], resolution, radius,
+                                         root / key / f"res{resolution}-R{radius}-{method}-{weights}",
+                                         method=method, weights=weights)
         return results[k]
 
     return go
@@ -122,11 +137,11 @@ def run(tmp_path_factory):
 
 # (case, resolution, R, bound on the relative error); the measured error in the comment
 FORM_FACTOR_BOUNDS = [
-    ("squares1", 32, 24, 0.015),  # measured 0.52% (F 0.20086 against 0.19982)
-    ("squares05", 48, 16, 0.0175),  # measured 0.75% (0.41835 against 0.41525)
-    ("squares2", 32, 24, 0.0225),  # measured 1.19% (0.06940 against 0.06859), 16 voxels across
-    ("perpendicular", 32, 16, 0.0175),  # measured 0.82% (0.20167 against 0.20004)
-    ("discs", 32, 16, 0.045),  # measured 3.41% (0.39497 against 0.38197), Delaunay triangulation
+    ("squares1", 32, 24, 0.03),  # measured 1.93% (F 0.20367 against 0.19982)
+    ("squares05", 48, 16, 0.025),  # measured 1.49% (0.42143 against 0.41525)
+    ("squares2", 64, 24, 0.025),  # measured 1.45% (0.06958 against 0.06859), 32 voxels across
+    ("perpendicular", 32, 16, 0.015),  # measured 0.31% (0.20067 against 0.20004)
+    ("discs", 32, 16, 0.055),  # measured 4.27% (0.39827 against 0.38197), Delaunay triangulation
 ]
 
 
@@ -141,11 +156,11 @@ def test_form_factor(run, key, resolution, radius, bound):
 # passes up to about a voxel off the voxel's centre, so near-field form factors come out
 # a little higher than the walk's.  Measured (same settings as above).
 PARALLEL_BOUNDS = [
-    ("squares1", 32, 24, 0.02),  # measured 0.97%
-    ("squares05", 48, 16, 0.025),  # measured 1.30%
-    ("squares2", 32, 24, 0.015),  # measured 0.36%
-    ("perpendicular", 32, 16, 0.03),  # measured 2.06%
-    ("discs", 32, 16, 0.05),  # measured 3.94%
+    ("squares1", 32, 24, 0.033),  # measured 2.30%
+    ("squares05", 48, 16, 0.03),  # measured 1.98%
+    ("squares2", 64, 24, 0.032),  # measured 2.13% (3.00% at resolution 32)
+    ("perpendicular", 32, 16, 0.025),  # measured 1.53%
+    ("discs", 32, 16, 0.058),  # measured 4.77%
 ]
 
 
@@ -158,29 +173,31 @@ def test_form_factor_parallel_lines(run, key, resolution, radius, bound):
 
 @pytest.mark.slow
 def test_sphere_interior_parallel_lines(run):
-    # measured 1.26% at resolution 32, 1.20% at 48 (walk: 1.35%, 1.27%)
+    # measured 1.40% at resolution 32, 1.84% at 48 (walk: 1.49%, 1.90%)
     coarse, fine = run("sphere", 32, 10, "parallel"), run("sphere", 48, 10, "parallel")
     assert coarse.error < 0.025 and fine.error < 0.025
 
 
 @pytest.mark.slow
-def test_parallel_squares_error_falls_with_R_and_with_resolution(run):
-    # distance 1.  At resolution 32 the direction error dominates at small R:
-    # measured 3.40% at R 10, 0.52% at R 24.  At R 24 the voxel error dominates
-    # at small resolution: measured 2.52% at resolution 16, 0.52% at 32.
-    coarse_r, fine = run("squares1", 32, 10), run("squares1", 32, 24)
-    coarse_res = run("squares1", 16, 24)
-    assert coarse_r.error > 2 * fine.error
-    assert coarse_res.error > 2 * fine.error
-    # at R 10 the error is the direction error: the pipeline is near its h -> 0 limit
-    limit = scenes.direction_quadrature_parallel_squares(10)
-    assert coarse_r.measured["F"] == pytest.approx(limit, rel=0.015)  # measured 0.69%
+def test_form_factor_error_falls_with_resolution_and_the_paper_weights_are_biased(run):
+    # the voxel error, first order in h: squares at distance 0.5, R 16,
+    # measured 2.32% at resolution 32 and 1.11% at 64
+    coarse, fine = run("squares05", 32, 16), run("squares05", 64, 16)
+    assert fine.error < 0.6 * coarse.error
+    # the paper's face weights at R 10 (squares at distance 1, resolution 32):
+    # their bias, not the voxels, sets the error; the pipeline is near their
+    # h -> 0 limit.  Measured: 3.29% against 0.21% with Voronoi cells.
+    paper, ours = run("squares1", 32, 10, weights="faces"), run("squares1", 32, 10)
+    assert paper.error > 3 * ours.error
+    limit = scenes.direction_quadrature_parallel_squares(10, weights="faces")
+    assert paper.measured["F"] == pytest.approx(limit, rel=0.015)  # measured 0.58%
 
 
 @pytest.mark.slow
 def test_fan_disc_form_factor(run):
     # the same disc as a 256-triangle fan, every sliver holding the apex pixel
-    # centre: the apex voxel emits one pixel's worth, not 256 (measured 1.65% at (16, 16))
+    # centre: the apex voxel emits one pixel's worth, not 256 (measured 2.44% at (16, 16);
+    # 1.65% with the paper's face weights)
     r = run("discsfan", 16, 16)
     assert r.error < 0.04
 
@@ -189,8 +206,8 @@ def test_fan_disc_form_factor(run):
 def test_sphere_interior(run):
     # B = E + rho Ebar / (1 - rho) on three bands (E 1, 0, 0.25; rho 0.5), icosphere of 5120 faces.
     # Every voxel of the (up to two voxels thick) layer emits its band's full E,
-    # so the error is that of the transport alone.  Measured at R 10: 1.35% at
-    # resolution 32, 1.27% at 48.
+    # so the error is that of the transport alone.  Measured at R 10: 1.49% at
+    # resolution 32, 1.90% at 48 (1.35% and 1.27% with the face weights).
     coarse, fine = run("sphere", 32, 10), run("sphere", 48, 10)
     assert coarse.error < 0.025 and fine.error < 0.025
     assert fine.error == pytest.approx(fine.extra["transport only error"], abs=2e-3)

@@ -117,13 +117,17 @@ def test_trace_pairs_equals_the_definition(seed):
     pairs, counts, _, got = trace_all(ijk, nq, crease, ids.shape, offsets)
     occupied = ids >= 0
     checked = 0
+    # the naive walk is plain Python: every pair on one scene, every third on
+    # the others (about 40 s a scene for all 67 pairs)
     for j, (i, _) in enumerate(pairs):
+        if seed and j % 3:
+            continue
         plus, minus = naive.parallel_line_hits(occupied, ids, ijk, nq, crease, tuple(int(c) for c in offsets[i]))
         for k, want in ((0, plus), (1, minus)):
             assert counts[j, k] == len(want)
             assert got[j, k].tolist() == [want[x] for x in sorted(want)], (offsets[i], k)
             checked += len(want)
-    assert checked > 50_000
+    assert checked > (50_000 if seed == 0 else 15_000)
 
 
 def test_thread_count_and_narrow_inputs_do_not_change_the_store():
@@ -203,6 +207,10 @@ def test_chunk_gather_equals_the_row_sweep():
             rows[xs, col[xs, d]] = got[j, k]
             fill[xs] += 1
     assert (fill == front_counts(nq, offsets)).all()
+    # the gather keeps a row's weights while the normal stays the same: the
+    # floor and the wall give runs of one normal, the random voxels none
+    same = (nq[1:] == nq[:-1]).all(axis=1)
+    assert 100 < same.sum() < n - 100
     rng = np.random.default_rng(0)
     b = rng.random((n, 3))
     emit, rho = rng.random((n, 3)), 0.9 * rng.random((n, 3))
@@ -223,7 +231,7 @@ def test_chunk_gather_equals_the_row_sweep():
             vv, ww = pair_weights(pairs, p0, p1, offsets, wdir)
             for k in range(len(heads)):
                 part = stored[k * chunk : (k + 1) * chunk]
-                gather_chunk(part, len(part), heads[k, 0], heads[k, 1], vv, ww, nq, b, background, acc[t])
+                gather_chunk(part, len(part), heads[k, 0], heads[k, 1], vv, ww, nq, b, background, acc[t], np.empty(len(vv)))
         got_b = np.empty_like(b)
         finish_jacobi(acc, emit, rho, scale, got_b)
         assert np.allclose(got_b, want, rtol=1e-12, atol=1e-12), chunk

@@ -70,8 +70,9 @@ def cornell_parallel_comparison(tmp_path_factory):
     return _default_cornell_against_stored(tmp_path_factory, CONFIG_PARALLEL)
 
 
-# Measured at the default settings (resolution 64, R = 20): worst surface mean -7.8% (the floor:
-# block shadows one voxel too wide), per-voxel relative RMSE 31% (edge voxels and the weak G/B
+# Measured at the default settings (resolution 64, R = 20): worst surface mean -5.3% (the floor:
+# block shadows one voxel too wide; -6.8% with the paper's face weights, which also find the
+# light 5% dim along the axis), per-voxel relative RMSE 31% (edge voxels and the weak G/B
 # channels of the coloured walls).  The issue's targets are not met yet: strict xfail, so the
 # day they are met these tests fail and must lose the mark.
 TARGETS_NOT_MET = pytest.mark.xfail(strict=True, reason="issue 3 targets not met at the default settings")
@@ -81,8 +82,9 @@ TARGETS_NOT_MET = pytest.mark.xfail(strict=True, reason="issue 3 targets not met
 def test_cornell_accuracy_does_not_regress(cornell_comparison):
     report = cornell_comparison
     worst = max(abs(e) for s in report["surfaces"] for e in s["rel_error"])
-    assert worst < 0.09, R.format_report(report)  # measured 6.84% (7.82% before the voxelizer's area/share fix)
-    assert report["voxel_rel_rmse"] < 0.34, R.format_report(report)  # measured 31.1%
+    # measured 5.34% (6.84% with the paper's face weights, 7.82% before the voxelizer's area/share fix)
+    assert worst < 0.065, R.format_report(report)
+    assert report["voxel_rel_rmse"] < 0.34, R.format_report(report)  # measured 30.7%
     light = next(s for s in report["surfaces"] if s["surface"] == "light")
     assert all(abs(e) < 0.01 for e in light["rel_error"])  # the emitter itself: -0.6%
 
@@ -90,10 +92,11 @@ def test_cornell_accuracy_does_not_regress(cornell_comparison):
 @pytest.mark.slow
 def test_cornell_parallel_lines_accuracy_does_not_regress(cornell_parallel_comparison):
     # the default Cornell job with parallel-lines visibility (Jacobi): measured worst surface
-    # -7.32% (the floor, as with the walk: -6.84%), per-voxel RMSE 34.9% (walk 31.1%)
+    # -6.14% (the floor, as with the walk: -5.34%; -7.32% with the face weights), per-voxel
+    # RMSE 34.6% (walk 30.7%)
     report = cornell_parallel_comparison
     worst = max(abs(e) for s in report["surfaces"] for e in s["rel_error"])
-    assert worst < 0.09, R.format_report(report)
+    assert worst < 0.075, R.format_report(report)
     assert report["voxel_rel_rmse"] < 0.38, R.format_report(report)
     light = next(s for s in report["surfaces"] if s["surface"] == "light")
     assert all(abs(e) < 0.01 for e in light["rel_error"])

@@ -3,8 +3,8 @@
 import numpy as np
 import pytest
 
-from tests import naive
-from workers.sphere import discrete_sphere, hemisphere_weight_sum, unit_directions
+from tests import naive, scenes
+from workers.sphere import discrete_sphere, hemisphere_weight_sum, unit_directions, voronoi_solid_angles
 
 
 @pytest.mark.parametrize("radius", [1, 2.5, 4, 7, 10])
@@ -63,3 +63,31 @@ def test_order_keeps_neighbours_close():
     u = unit_directions(offsets)
     step = np.degrees(np.arccos(np.clip((u[1:] * u[:-1]).sum(1), -1, 1)))
     assert np.median(step) < 4.0
+
+
+@pytest.mark.parametrize("radius", [1, 3, 8, 20, 38])
+def test_voronoi_cells_are_the_spherical_voronoi_diagram(radius):
+    # exact cells: they sum to 4 pi (the kernel raises if a cell missed a
+    # neighbour) and equal scipy's SphericalVoronoi (qhull: another algorithm)
+    from scipy.spatial import SphericalVoronoi
+
+    offsets, _ = discrete_sphere(radius)
+    cells = voronoi_solid_angles(offsets)
+    assert cells.sum() == pytest.approx(4.0, abs=1e-10)
+    reference = SphericalVoronoi(unit_directions(offsets)).calculate_areas() / np.pi
+    assert np.abs(cells - reference).max() < 1e-9 * reference.min()
+
+
+def test_voronoi_weights_remove_the_axis_bias_of_the_face_weights():
+    # A light seen along an axis: the paper's face weights find it 5% too
+    # dim at R = 20 (measured -4.9% for a 10-degree cone, -2.8% for 20);
+    # on a diagonal 2% too bright.  Voronoi cells: within 1% (measured -0.1% and
+    # +0.2% on the axis, -1.0% and -0.1% on the diagonal, aliasing included).
+    offsets, faces = discrete_sphere(20)
+    cells = voronoi_solid_angles(offsets)
+    for around, sign in (([0, 0, 1], -1), ([1, 1, 1], 1)):
+        for deg in (10, 20):
+            paper = scenes.cone_weight_bias(offsets, faces, around, deg)
+            ours = scenes.cone_weight_bias(offsets, cells, around, deg)
+            assert sign * paper > 0.015, (around, deg, paper)
+            assert abs(ours) < 0.012, (around, deg, ours)

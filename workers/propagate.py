@@ -148,7 +148,7 @@ def pair_weights(pairs, p0, p1, offsets, wdir):
 
 
 @kernel
-def gather_chunk(rows, count, x0, skip, vv, ww, nq, b, background, acc):
+def gather_chunk(rows, count, x0, skip, vv, ww, nq, b, background, acc, wbuf):
     """Add one decoded chunk of a parallel-lines shard to the gather ``acc``.
 
     The chunk holds ``count`` entries of the shard's voxel-major rows
@@ -158,37 +158,53 @@ def gather_chunk(rows, count, x0, skip, vv, ww, nq, b, background, acc):
     Serial: the propagation runs one call per decoded chunk in each of its
     threads, straight after decoding, while the chunk is still in cache.
 
+    A row's weights depend on the voxel's normal alone, and neighbouring ids
+    mostly lie on one flat face: the weights of a row (its pairs with
+    ``v . n != 0``, in pair order) are kept in ``wbuf`` and computed again
+    only when the normal changes, so the inner loop is a multiply-add per entry.
+
     Parameters
     ----------
     rows : (>= count,) int32 hit ids, count : int, x0 : int, skip : int
     vv : (P, 3) int64, ww : (P, 2) float64, from :func:`pair_weights`
     nq : (N, 3) int, b : (N, 3) float64 radiosity read by this sweep
     background : (3,) float64, acc : (N, 3) float64, accumulated in place
+    wbuf : (>= P,) float64 scratch
     """
     m = vv.shape[0]
     k = 0
     x = x0
+    # normal of the weights in wbuf (none yet), and their count
+    p0 = np.int64(0)
+    p1 = np.int64(0)
+    p2 = np.int64(0)
+    have = False
+    width = 0
     while k < count:
         n0 = np.int64(nq[x, 0])
         n1 = np.int64(nq[x, 1])
         n2 = np.int64(nq[x, 2])
+        if not have or n0 != p0 or n1 != p1 or n2 != p2:
+            # x has an entry for pair i unless v is tangent to it (v . n = 0):
+            # I(x, v) for v . n > 0, I(x, -v) for v . n < 0
+            width = 0
+            for i in range(m):
+                dot = vv[i, 0] * n0 + vv[i, 1] * n1 + vv[i, 2] * n2
+                if dot != 0:
+                    wbuf[width] = dot * (ww[i, 0] if dot > 0 else ww[i, 1])
+                    width += 1
+            p0, p1, p2, have = n0, n1, n2, True
+        # the part of x's row in this chunk: past the entries of the previous
+        # chunk (first voxel only), up to the chunk's end (last voxel only)
+        j0 = skip
+        skip = 0
+        j1 = min(width, j0 + count - k)
         a0 = 0.0
         a1 = 0.0
         a2 = 0.0
-        for i in range(m):
-            # x has an entry for pair i unless v is tangent to it (v . n = 0):
-            # I(x, v) for v . n > 0, I(x, -v) for v . n < 0
-            dot = vv[i, 0] * n0 + vv[i, 1] * n1 + vv[i, 2] * n2
-            if dot == 0:
-                continue
-            if skip > 0:  # in the previous chunk
-                skip -= 1
-                continue
-            if k == count:  # in the next chunk
-                break
-            w = dot * (ww[i, 0] if dot > 0 else ww[i, 1])
-            a0, a1, a2 = _add_hit(a0, a1, a2, w, rows[k], b, background)
-            k += 1
+        for j in range(j0, j1):
+            a0, a1, a2 = _add_hit(a0, a1, a2, wbuf[j], rows[k + j - j0], b, background)
+        k += j1 - j0
         acc[x, 0] += a0
         acc[x, 1] += a1
         acc[x, 2] += a2

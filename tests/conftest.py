@@ -1,0 +1,44 @@
+"""One LocalCluster for the whole suite.
+
+Most tests run small jobs through :func:`pipeline.run`, and each run would
+start and stop its own LocalCluster (about 2 s, plus loading the compiled
+kernels into two fresh worker processes).  Here every in-process run without
+an explicit scheduler is sent to one cluster started on first use, built by
+the same :func:`pipeline.cluster.local_cluster` as a job's own (two workers:
+the suite's machine has two cores, and a job's answer does not depend on the
+worker count).  The CLI tests run ``radiosity`` in subprocesses, which start
+their own cluster as a user's job does; tests that pass a scheduler keep it.
+"""
+
+import contextlib
+
+import pytest
+
+import pipeline.job
+from pipeline import cluster as cluster_module
+
+_shared = {}
+_stack = contextlib.ExitStack()
+
+
+@contextlib.contextmanager
+def _shared_client(workers=0, scheduler=None):
+    if scheduler:
+        with cluster_module.open_client(workers, scheduler) as client:
+            yield client
+        return
+    if "address" not in _shared:
+        _shared["address"] = _stack.enter_context(cluster_module.local_cluster(2)).scheduler_address
+    with cluster_module.open_client(0, _shared["address"]) as client:
+        yield client
+
+
+@pytest.fixture(autouse=True, scope="session")
+def shared_cluster():
+    original = pipeline.job.open_client
+    pipeline.job.open_client = _shared_client
+    try:
+        yield
+    finally:
+        pipeline.job.open_client = original
+        _stack.close()
