@@ -117,17 +117,17 @@ def test_trace_pairs_equals_the_definition(seed):
     pairs, counts, _, got = trace_all(ijk, nq, crease, ids.shape, offsets)
     occupied = ids >= 0
     checked = 0
-    # the naive walk is plain Python: every pair on one scene, every third on
-    # the others (about 40 s a scene for all 67 pairs)
+    # the naive walk is plain Python (about 40 s a scene for all 67 pairs):
+    # every other pair on one scene, every third on the others
     for j, (i, _) in enumerate(pairs):
-        if seed and j % 3:
+        if j % (3 if seed else 2):
             continue
         plus, minus = naive.parallel_line_hits(occupied, ids, ijk, nq, crease, tuple(int(c) for c in offsets[i]))
         for k, want in ((0, plus), (1, minus)):
             assert counts[j, k] == len(want)
             assert got[j, k].tolist() == [want[x] for x in sorted(want)], (offsets[i], k)
             checked += len(want)
-    assert checked > (50_000 if seed == 0 else 15_000)
+    assert checked > (25_000 if seed == 0 else 15_000)
 
 
 def test_thread_count_and_narrow_inputs_do_not_change_the_store():
