@@ -37,7 +37,7 @@ from workers.lines import NORMAL_SCALE, quantize_normals
 from workers.octree import build_octree, depth_for, morton_order
 from workers.accelerate import anderson_mix, extrapolate, ratio_bounds, remaining_error
 from workers.propagate import direction_weights, gauss_seidel_rows, jacobi_rows, weight_scales
-from workers.sphere import discrete_sphere, voronoi_solid_angles
+from workers.sphere import direction_solid_angles, discrete_sphere
 from workers.visibility import front_counts, trace_rows
 from workers.voxelize import voxelize
 
@@ -568,7 +568,7 @@ def propagation_stage(config: JobConfig, job: JobDir, vox: Voxels, vis: Visibili
     rho = vox.reflectance[vox.material] if n else np.zeros((0, 3))
     background = np.asarray(config.scene.background, np.float64)
     jit.set_threads(os.cpu_count())
-    solid = vis.solid_angle if p.direction_weights == "faces" else voronoi_solid_angles(vis.offsets)
+    solid = direction_solid_angles(vis.offsets, vis.solid_angle, p.direction_weights)
     scale, sums = weight_scales(vox.nq, vis.offsets, solid, p.normalize_weights)
     wdir = direction_weights(vis.offsets, solid)
     # contraction factor of one sweep: the bound on the remaining error uses it

@@ -99,11 +99,10 @@ def direction_quadrature(radius, normal, overlap, weights="voronoi"):
     ``sum_v w(v) overlap(v)``; its error against the exact F is the part of
     the pipeline's error that only a larger R removes.
     """
-    from workers.sphere import discrete_sphere, voronoi_solid_angles
+    from workers.sphere import direction_solid_angles, discrete_sphere
 
-    offsets, solid_angle = discrete_sphere(radius)
-    if weights == "voronoi":
-        solid_angle = voronoi_solid_angles(offsets)
+    offsets, faces = discrete_sphere(radius)
+    solid_angle = direction_solid_angles(offsets, faces, weights)
     u = offsets / np.linalg.norm(offsets, axis=1)[:, None]
     c = u @ np.asarray(normal, np.float64)
     front = c > 0
@@ -469,12 +468,11 @@ def repropagate(job, emit, rho, tolerance=1e-9, weights="voronoi"):
 
     g = zarr.open_group(str(Path(job) / "store.zarr"), mode="r")
     nq = g["voxels/normal_int"][...].astype(np.float64)
-    offsets = g["directions/offset"][...].astype(np.float64)
-    solid = g["directions/solid_angle"][...]
-    if weights == "voronoi":
-        from workers.sphere import voronoi_solid_angles
+    from workers.sphere import direction_solid_angles
 
-        solid = voronoi_solid_angles(g["directions/offset"][...])
+    offsets_int = g["directions/offset"][...]
+    offsets = offsets_int.astype(np.float64)
+    solid = direction_solid_angles(offsets_int, g["directions/solid_angle"][...], weights)
     hits = visibility_rows(g)
     n = len(nq)
     u = offsets / np.linalg.norm(offsets, axis=1)[:, None]

@@ -91,3 +91,13 @@ def test_voronoi_weights_remove_the_axis_bias_of_the_face_weights():
             ours = scenes.cone_weight_bias(offsets, cells, around, deg)
             assert sign * paper > 0.015, (around, deg, paper)
             assert abs(ours) < 0.012, (around, deg, ours)
+
+
+def test_direction_solid_angles_follows_the_rule():
+    from workers.sphere import direction_solid_angles
+
+    offsets, faces = discrete_sphere(6)
+    assert np.array_equal(direction_solid_angles(offsets, faces, "faces"), faces)
+    assert np.array_equal(direction_solid_angles(offsets, faces, "voronoi"), voronoi_solid_angles(offsets))
+    with pytest.raises(ValueError, match="voronoi"):
+        direction_solid_angles(offsets, faces, "centres")

@@ -103,6 +103,19 @@ def hemisphere_weight_sum(offsets, solid_angle, normal):
     return float(np.sum(np.where(cos > 0.0, cos, 0.0) * solid_angle))
 
 
+def direction_solid_angles(offsets, face_solid_angle, rule):
+    """A(v) ``(D,) float64`` (sr / pi) under ``[propagation] direction_weights``.
+
+    ``rule`` "voronoi": :func:`voronoi_solid_angles`; "faces": the paper's
+    ``face_solid_angle`` from :func:`discrete_sphere`, as given.
+    """
+    if rule == "faces":
+        return np.asarray(face_solid_angle, np.float64)
+    if rule == "voronoi":
+        return voronoi_solid_angles(offsets)
+    raise ValueError(f'direction weights must be "voronoi" or "faces", got {rule!r}')
+
+
 # Neighbours of a direction, for its Voronoi cell: the directions of Sigma_R
 # within this many voxels along each axis.  Angular neighbours on the
 # discrete sphere's shell are at most about 2 voxels apart; the wrapper checks
