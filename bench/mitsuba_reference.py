@@ -1,6 +1,6 @@
 """Compare a finished job with an external reference: the same scene path-traced by Mitsuba 3.
 
-    python bench/mitsuba_reference.py JOBDIR [--samples 4096] [--subset K] [--camera front --spp 256]
+    python bench/mitsuba_reference.py JOBDIR [--samples 4096] [--patch 4] [--subset K] [--camera front --spp 256]
                                              [--store tests/data/cornell_reference.npz]
     python bench/mitsuba_reference.py JOBDIR --reference tests/data/cornell_reference.npz   # no Mitsuba needed
 
@@ -34,6 +34,8 @@ from pipeline import reference as R  # noqa: E402
 @click.argument("job_dir", type=click.Path(exists=True, file_okay=False, path_type=Path))
 @click.option("--samples", default=4096, show_default=True, help="Paths per voxel (split over --passes renders).")
 @click.option("--passes", default=8, show_default=True, help="Independent renders; their spread gives the standard error.")
+@click.option("--patch", default=4, show_default=True,
+              help="Points per voxel, spread over the surface inside its cube (1: the one nearest point).")
 @click.option("--subset", type=int, default=None, help="Only this many voxels, drawn at random (default: all).")
 @click.option("--seed", default=0, show_default=True)
 @click.option("--camera", "cameras", multiple=True, help="Camera(s) to render side by side (default: all of the job's).")
@@ -42,7 +44,7 @@ from pipeline import reference as R  # noqa: E402
 @click.option("--reference", "stored", type=click.Path(exists=True, dir_okay=False, path_type=Path), default=None,
               help="Compare with this stored reference (.npz) instead of rendering one; needs no Mitsuba.")
 @click.option("--json", "json_out", type=click.Path(dir_okay=False, path_type=Path), default=None, help="Write the report as JSON.")
-def main(job_dir, samples, passes, subset, seed, cameras, spp, store, stored, json_out):
+def main(job_dir, samples, passes, patch, subset, seed, cameras, spp, store, stored, json_out):
     if stored is not None:
         report = R.compare(job_dir, R.load_reference(stored))
         click.echo(R.format_report(report))
@@ -54,12 +56,14 @@ def main(job_dir, samples, passes, subset, seed, cameras, spp, store, stored, js
     except ImportError:
         raise click.ClickException(R.INSTALL_HINT)
     t0 = time.perf_counter()
-    ref = R.reference_radiosity(job_dir, samples=samples, subset=subset, seed=seed, passes=passes, verbose=True)
+    ref = R.reference_radiosity(job_dir, samples=samples, subset=subset, seed=seed, passes=passes, patch=patch,
+                                 verbose=True)
     n = len(ref["ids"])
     click.echo(
         f"reference    Mitsuba {ref['mitsuba_version']} ({R.VARIANT}, path integrator): {n} voxels x {ref['samples']} paths "
         f"in {ref['seconds']:.1f}s ({ref['render_seconds']:.1f}s rendering, {ref['paths_per_second'] / 1e6:.2f} M paths/s); "
-        f"{ref['bad_hits']} sensor rays missed their surface; voxel centre to surface point: median "
+        f"{ref['bad_hits']} sensor rays missed their surface; {ref['patch']} points per voxel, "
+        f"{ref['patch_hidden']} of them inside a closed object and left out; voxel centre to nearest surface point: median "
         f"{np.median(ref['distance']):.3g}, max {ref['distance'].max():.3g} world units"
     )
     rel = ref["stderr"] / np.maximum(ref["b_ref"], 1e-30)

@@ -11,18 +11,27 @@ Method (and why)
 ----------------
 For a voxel with centre p and normal n:
 
-1. p is moved onto the mesh: the closest point q on the triangles of the
-   voxel's own material (preferring triangles that face the same way as n),
-   nudged 1e-3 voxel towards the triangle's centroid so that it never sits
-   exactly on an edge.  The triangle's face normal n_f is kept.
-2. A ``radiancemeter`` sensor is placed at ``q + 0.01 h n_f`` looking along
+1. Where to measure.  A voxel's B stands for the surface inside its cube,
+   and for an edge or corner voxel that is parts of two or three faces
+   lit very differently (a block's lit top and its dark side).  So by
+   default (``patch=4``) the reference is the mean over 4 points spread
+   over that surface (:func:`patch_points`: the voxel's material's
+   triangles clipped to the cube, points stratified by area, points inside
+   a closed object left out); on a flat face this is B at the patch's
+   centre to second order.  With
+   ``patch=1`` it is B at one point: the closest point q on the triangles
+   of the voxel's own material (preferring triangles that face the same
+   way as n), nudged 1e-3 voxel towards the triangle's centroid so that it
+   never sits exactly on an edge.  Either way each point keeps its
+   triangle's face normal n_f.
+2. A ``radiancemeter`` sensor is placed at each point q, at ``q + 0.01 h n_f``, looking along
    ``-n_f``: the first hit of its ray is the surface at q, and the path
    integrator returns the outgoing radiance L_o(q) = (E + rho H(q)) / pi of
    that diffuse point, with Mitsuba's own next-event estimation (emitter
    sampling + MIS) at q.  Hence ``B_ref = pi * L_o``, no post-processing.
 3. All radiancemeters of a batch of voxels are grouped in one ``batch`` sensor
-   whose film is one pixel per voxel (box filter: each sample lands in its own
-   voxel's pixel), and rendered with ``mi.render``: Mitsuba traces every path
+   whose film is one pixel per point (box filter: each sample lands in its own
+   point's pixel), and rendered with ``mi.render``: Mitsuba traces every path
    in C++, on all cores.
 
 Why not the alternatives (measured on the default Cornell job, 2 cores):
@@ -83,7 +92,9 @@ SURFACE_TARGET = 0.03
 VOXEL_RMSE_TARGET = 0.10
 
 CORNELL_MATERIALS = ("cornell_box:light", "cornell_box:green", "cornell_box:red", "cornell_box:white")
-REGENERATE_HINT = "regenerate it with: python bench/mitsuba_reference.py JOBDIR --store tests/data/cornell_reference.npz"
+REGENERATE_HINT = ("regenerate it with: python bench/mitsuba_reference.py JOBDIR --subset 20000 --store "
+                   "tests/data/cornell_reference.npz (on a job of configs/cornell_box/cornell_box.toml; "
+                   "--subset 12000 and cornell_walk_reference.npz for cornell_box_walk.toml)")
 
 
 def _mitsuba():
@@ -252,6 +263,99 @@ def project_to_surface(points, normals, point_material, triangles, triangle_mate
     return q, face, which, dist
 
 
+def _clip_to_box(poly, lo, hi):
+    """Sutherland-Hodgman: the part of convex polygon ``poly`` (list of 3-tuples) inside box [lo, hi]."""
+    for axis in range(3):
+        for bound, keep_below in ((lo[axis], False), (hi[axis], True)):
+            out = []
+            n = len(poly)
+            for i in range(n):
+                a, b = poly[i], poly[(i + 1) % n]
+                da = (bound - a[axis]) if keep_below else (a[axis] - bound)
+                db = (bound - b[axis]) if keep_below else (b[axis] - bound)
+                if da >= 0.0:
+                    out.append(a)
+                if (da >= 0.0) != (db >= 0.0):
+                    t = da / (da - db)
+                    out.append(tuple(a[k] + t * (b[k] - a[k]) for k in range(3)))
+            poly = out
+            if len(poly) < 3:
+                return []
+    return poly
+
+
+def patch_points(points, point_material, triangles, triangle_material, h, k=4, seed=0, own_material=True):
+    """``k`` points spread over the surface a voxel stands for: the mesh inside its cube.
+
+    A voxel's B is the radiosity of its material's surface inside its cube:
+    for an edge voxel parts of two faces.  So its reference is the mean of B
+    over that patch, not B at one point.  Each triangle of the voxel's
+    material (with ``own_material=False``, of every material: what a line
+    that meets the voxel sees in reality, which mixes the colours of two
+    walls at their seam) is clipped to the cube ``points[i] +- h/2``; the
+    pieces are fanned into sub-triangles and ``k`` points are drawn
+    stratified by area (stratum j of the cumulative area holds one uniform
+    point), so the plain mean of the k values estimates the patch mean.
+
+    Returns ``q (n, k, 3)``, ``face (n, k, 3)`` the face normal at each point,
+    ``material (n, k)`` the material of each point's triangle, ``found (n,)``
+    False where the cube holds no surface (those rows are left for the caller
+    to fill), and ``spread (n,)``: the smallest cosine between a piece's
+    normal and the largest piece's normal (1 on a flat face).
+    """
+    points = np.asarray(points, np.float64)
+    tri = np.asarray(triangles, np.float64)
+    fn = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    fn /= np.linalg.norm(fn, axis=1, keepdims=True)
+    n = len(points)
+    key = np.floor(points / h).astype(np.int64)
+    index = {tuple(map(int, kk)): i for i, kk in enumerate(key)}
+    pieces = [[] for _ in range(n)]  # (area, a, b, c, triangle)
+    for t in range(len(tri)):
+        lo = np.floor((tri[t].min(axis=0) - 0.5 * h) / h).astype(np.int64)
+        hi = np.floor((tri[t].max(axis=0) + 0.5 * h) / h).astype(np.int64)
+        poly0 = [tuple(v) for v in tri[t].tolist()]
+        for i0 in range(lo[0], hi[0] + 1):
+            for i1 in range(lo[1], hi[1] + 1):
+                for i2 in range(lo[2], hi[2] + 1):
+                    v = index.get((i0, i1, i2))
+                    if v is None or (own_material and point_material[v] != triangle_material[t]):
+                        continue
+                    c = points[v]
+                    poly = _clip_to_box(poly0, (c - 0.5 * h).tolist(), (c + 0.5 * h).tolist())
+                    for j in range(1, len(poly) - 1):
+                        a, b, cc = np.array(poly[0]), np.array(poly[j]), np.array(poly[j + 1])
+                        area = 0.5 * float(np.linalg.norm(np.cross(b - a, cc - a)))
+                        if area > 1e-12 * h * h:
+                            pieces[v].append((area, a, b, cc, t))
+    rng = np.random.default_rng(seed)
+    q = np.zeros((n, k, 3))
+    face = np.zeros((n, k, 3))
+    mat = np.repeat(np.asarray(point_material)[:, None], k, axis=1)
+    found = np.zeros(n, bool)
+    spread = np.ones(n)
+    for v in range(n):
+        if not pieces[v]:
+            continue
+        found[v] = True
+        areas = np.array([p[0] for p in pieces[v]])
+        cdf = np.cumsum(areas) / areas.sum()
+        big = fn[pieces[v][int(np.argmax(areas))][4]]
+        spread[v] = min(float(fn[p[4]] @ big) for p in pieces[v])
+        for j in range(k):
+            u = (j + rng.random()) / k
+            p = pieces[v][min(int(np.searchsorted(cdf, u)), len(cdf) - 1)]
+            r1, r2 = rng.random(), rng.random()
+            s1 = math.sqrt(r1)
+            # uniform in the sub-triangle, kept off its edges by EDGE_NUDGE
+            w = np.array([1.0 - s1, s1 * (1.0 - r2), s1 * r2])
+            w = (1.0 - 3.0 * EDGE_NUDGE) * w + EDGE_NUDGE
+            q[v, j] = w[0] * p[1] + w[1] * p[2] + w[2] * p[3]
+            face[v, j] = fn[p[4]]
+            mat[v, j] = triangle_material[p[4]]
+    return q, face, mat, found, spread
+
+
 # ----------------------------------------------------------------------------
 # Mitsuba scene
 
@@ -291,7 +395,7 @@ def _integrator(block_size=0):
 
 def radiosity_at_points(
     triangles, triangle_material, materials, points, normals, point_material, h, *,
-    samples=4096, passes=8, seed=0, background=(0.0, 0.0, 0.0), batch=8192, verbose=False,
+    samples=4096, passes=8, seed=0, background=(0.0, 0.0, 0.0), batch=8192, patch=1, verbose=False,
 ):
     """Mitsuba's radiosity B = pi * L_o at the surface points nearest ``points``.
 
@@ -302,28 +406,59 @@ def radiosity_at_points(
     points, normals (n, 3), point_material (n,) : where to measure (voxel centres).
     h : the voxel size (sets the sensor offset and the edge nudge).
     samples : paths per point, split over ``passes`` independent renders.
+    patch : 1 to measure at the surface point nearest each point; k > 1 for the
+        mean over k points spread over the surface inside the voxel's cube
+        (:func:`patch_points`), ``samples / k`` paths each, leaving out points
+        inside a closed object (``patch_hidden`` counts them).
 
     Returns a dict: ``b_ref (n, 3)`` float64, ``stderr (n, 3)`` standard error of
-    b_ref, ``point``/``face_normal`` the measured surface points, ``distance``
-    from the voxel centre, ``bad_hits`` (sensor rays whose first hit is not the
-    intended material within 3 offsets), ``seconds``, ``paths_per_second``.
+    b_ref, ``point``/``face_normal`` the nearest surface point and its face
+    normal, ``patch_spread (n,)`` (see :func:`patch_points`; 1 with
+    ``patch=1``), ``distance`` from the voxel centre to that point,
+    ``bad_hits`` (sensor rays whose first hit is not the intended material
+    within 3 offsets), ``seconds``, ``paths_per_second``.
     """
     mi = _mitsuba()
     import drjit as dr
 
     t0 = time.perf_counter()
     passes = max(1, int(passes))
-    spp = max(1, int(math.ceil(samples / passes)))
+    k = max(1, int(patch))
+    spp = max(1, int(math.ceil(samples / (passes * k))))
     q, face, _, dist = project_to_surface(points, normals, point_material, triangles, triangle_material, h)
-    origin = q + SENSOR_OFFSET * h * face
-    direction = -face
     n = len(q)
-    sums = np.zeros((n, 3))
-    squares = np.zeros((n, 3))
+    spread = np.ones(n)
+    if k > 1:
+        qk, fk, mk, found, spread = patch_points(points, point_material, triangles, triangle_material, h, k=k, seed=seed)
+        # a cube that holds none of its material's surface (a voxel set by a
+        # neighbouring triangle's rim) keeps the nearest point
+        qk[~found] = q[~found, None, :]
+        fk[~found] = face[~found, None, :]
+        sensor_q, sensor_face, sensor_material = qk.reshape(-1, 3), fk.reshape(-1, 3), mk.reshape(-1)
+    else:
+        sensor_q, sensor_face, sensor_material = q, face, np.asarray(point_material)
+    origin = sensor_q + SENSOR_OFFSET * h * sensor_face
+    direction = -sensor_face
+    m_sensors = len(origin)
+    weight = np.ones((n, k))
+    if k > 1:
+        # A patch point inside a closed object (the floor under a Cornell
+        # block, which the floor's triangles span) is surface no one sees:
+        # seen from the point, the first surface along its normal is a back
+        # face.  Such points get no weight; a voxel left with none keeps all.
+        probe = mi.load_dict({"type": "scene", **_shapes(mi, triangles, triangle_material, materials, background)})
+        for i in range(m_sensors):
+            up = mi.Vector3f(*sensor_face[i])
+            si = probe.ray_intersect(mi.Ray3f(mi.Point3f(*origin[i]), up))
+            if bool(si.is_valid()) and float(dr.dot(si.n, up)) > 0.0:
+                weight.flat[i] = 0.0
+        weight[weight.sum(axis=1) == 0.0] = 1.0
+        weight /= weight.sum(axis=1, keepdims=True)
+    per_pass = np.zeros((passes, m_sensors, 3))
     bad = 0
     t_render = 0.0
-    for s in range(0, n, batch):
-        rows = range(s, min(n, s + batch))
+    for s in range(0, m_sensors, batch):
+        rows = range(s, min(m_sensors, s + batch))
         sensor = {
             "type": "batch",
             "film": {"type": "hdrfilm", "width": len(rows), "height": 1, "rfilter": {"type": "box"}, "pixel_format": "rgb"},
@@ -344,23 +479,23 @@ def radiosity_at_points(
         names = {f"material{k}" for k in range(len(materials))}
         for j, i in enumerate(rows):
             si = scene.ray_intersect(mi.Ray3f(mi.Point3f(*origin[i]), mi.Vector3f(*direction[i])))
-            ok = bool(si.is_valid()) and si.shape.id() in names and si.shape.id() == f"material{point_material[i]}"
+            ok = bool(si.is_valid()) and si.shape.id() in names and si.shape.id() == f"material{sensor_material[i]}"
             # ... within 3 offsets, from the front (the BSDF is one-sided)
             ok = ok and float(si.t) < 3 * SENSOR_OFFSET * h and float(dr.dot(si.n, mi.Vector3f(*direction[i]))) < 0.0
             bad += not ok
-        for k in range(passes):
+        for kp in range(passes):
             t1 = time.perf_counter()
-            img = np.array(mi.render(scene, spp=spp, seed=int(seed) * 1_000_003 + s * 7919 + k), np.float64)
+            img = np.array(mi.render(scene, spp=spp, seed=int(seed) * 1_000_003 + s * 7919 + kp), np.float64)
             t_render += time.perf_counter() - t1
-            img = img.reshape(len(rows), -1)[:, :3] * math.pi
-            sums[s : s + len(rows)] += img
-            squares[s : s + len(rows)] += img * img
+            per_pass[kp, s : s + len(rows)] = img.reshape(len(rows), -1)[:, :3] * math.pi
         if verbose:
-            print(f"reference    {min(n, s + batch)}/{n} points, {time.perf_counter() - t0:.1f}s", flush=True)
-    mean = sums / passes
+            print(f"reference    {min(m_sensors, s + batch)}/{m_sensors} points, {time.perf_counter() - t0:.1f}s", flush=True)
+    # a voxel's value in one pass is the weighted mean over its k points; the
+    # passes' spread gives the standard error of the voxel's mean
+    voxel_pass = np.einsum("pnkc,nk->pnc", per_pass.reshape(passes, n, k, 3), weight)
+    mean = voxel_pass.mean(axis=0)
     if passes > 1:
-        var = np.maximum(squares / passes - mean * mean, 0.0) * passes / (passes - 1)
-        stderr = np.sqrt(var / passes)
+        stderr = voxel_pass.std(axis=0, ddof=1) / math.sqrt(passes)
     else:
         stderr = np.full_like(mean, np.nan)
     return {
@@ -368,21 +503,26 @@ def radiosity_at_points(
         "stderr": stderr,
         "point": q,
         "face_normal": face,
+        "patch_spread": spread,
+        "patch": k,
+        "patch_hidden": int((weight == 0.0).sum()),
         "distance": dist,
         "bad_hits": int(bad),
-        "samples": spp * passes,
+        "samples": spp * passes * k,
         "passes": passes,
         "seconds": time.perf_counter() - t0,
         "render_seconds": t_render,
-        "paths_per_second": n * spp * passes / t_render if t_render > 0 else float("nan"),
+        "paths_per_second": m_sensors * spp * passes / t_render if t_render > 0 else float("nan"),
     }
 
 
-def reference_radiosity(job_dir, samples=4096, subset=None, seed=0, passes=8, verbose=False) -> dict:
+def reference_radiosity(job_dir, samples=4096, subset=None, seed=0, passes=8, patch=4, verbose=False) -> dict:
     """Mitsuba's radiosity at the voxels of a finished job.
 
     subset : None for every voxel, or a number K of voxels drawn at random
         (with ``seed``), or an array of voxel ids.
+    patch : points per voxel over the surface inside its cube (1: the one
+        nearest point); see :func:`radiosity_at_points`.
 
     Returns a dict: ``ids (K,)`` voxel ids, ``ijk``, ``position``, ``normal``
     (the job's), ``b_ref (K, 3)`` W/m^2, ``stderr (K, 3)``, ``surface (K,)`` and
@@ -407,7 +547,8 @@ def reference_radiosity(job_dir, samples=4096, subset=None, seed=0, passes=8, ve
     res = radiosity_at_points(
         scene.triangles, scene.triangle_material, materials,
         job["position"][ids], job["normal"][ids], job["material"][ids], job["voxel_size"],
-        samples=samples, passes=passes, seed=seed, background=job["config"].scene.background, verbose=verbose,
+        samples=samples, passes=passes, seed=seed, background=job["config"].scene.background, patch=patch,
+        verbose=verbose,
     )
     label, names = surface_labels(job["position"][ids], job["normal"][ids], job["material"][ids], job["material_names"])
     res.update(
@@ -432,6 +573,7 @@ def reference_radiosity(job_dir, samples=4096, subset=None, seed=0, passes=8, ve
 _STORED = {
     "ids": np.int32, "ijk": np.int32, "position": np.float32, "normal": np.float32, "material": np.int32,
     "b_ref": np.float32, "stderr": np.float32, "surface": np.int8, "face_normal": np.float32,
+    "patch_spread": np.float32,
 }
 
 
@@ -441,7 +583,7 @@ def save_reference(path, ref):
     path.parent.mkdir(parents=True, exist_ok=True)
     arrays = {k: np.asarray(ref[k]).astype(t) for k, t in _STORED.items()}
     arrays["surface_names"] = np.array(ref["surface_names"])
-    for k in ("samples", "passes", "n_voxels"):
+    for k in ("samples", "passes", "n_voxels", "patch"):
         arrays[k] = np.int64(ref[k])
     arrays["mitsuba_version"] = np.array(ref["mitsuba_version"])
     arrays["config_hash"] = np.array(ref["config_hash"])
@@ -457,6 +599,8 @@ def load_reference(path) -> dict:
     ref["surface_names"] = [str(s) for s in ref["surface_names"]]
     for k in ("samples", "passes", "n_voxels"):
         ref[k] = int(ref[k])
+    # references stored before patch means: one point per voxel
+    ref["patch"] = int(ref["patch"]) if "patch" in ref else 1
     for k in ("mitsuba_version", "config_hash"):
         ref[k] = str(ref[k])
     for k in ("b_ref", "stderr", "position", "normal"):
@@ -478,7 +622,9 @@ def compare(job_dir, reference, floor=DEFAULT_FLOOR, b=None) -> dict:
 
     Per surface: area-weighted means of ours and the reference (weight
     h^2 / max|n_i|, the mesh area a voxel stands for), the relative error per
-    channel, and the reference's relative standard error of that mean.
+    channel, and the reference's relative standard error of that mean.  On a
+    voxel that emits only the fraction w of its material's E (an emitter's
+    rim), the reference's E is taken w times too.
     Per voxel: the relative RMSE sqrt(mean(((B - B_ref) / B_ref)^2)) over all
     kept voxels and channels, per channel, the reference's own relative noise
     (RMS of stderr / B_ref) and the RMSE with that noise removed in quadrature.
@@ -500,6 +646,14 @@ def compare(job_dir, reference, floor=DEFAULT_FLOOR, b=None) -> dict:
         b = np.asarray(group["radiosity/B"][...], np.float64)
     ours = np.asarray(b, np.float64)[ids]
     ref = np.asarray(reference["b_ref"], np.float64)
+    if "voxels/emission_weight" in group:
+        # A voxel on an emitter's rim emits the fraction w of E that the
+        # emitter covers of it (pipeline.stages.emission_weights): its B is
+        # w E + rho H over the voxel, while the reference point lies on the
+        # emitter (E + rho H).  Compare like with like.
+        w = np.asarray(group["voxels/emission_weight"][...], np.float64)[ids]
+        emit = np.asarray(group["materials/exitance"][...], np.float64)[np.asarray(group["voxels/material"][...])[ids]]
+        ref = ref - (1.0 - w)[:, None] * emit
     err = np.asarray(reference["stderr"], np.float64)
     normal = np.asarray(group["voxels/normal"][...], np.float64)[ids]
     h = float(group.attrs["voxel_size"])
@@ -544,7 +698,12 @@ def compare(job_dir, reference, floor=DEFAULT_FLOOR, b=None) -> dict:
     flat_rmse = edge_rmse = float("nan")
     n_flat = 0
     if "face_normal" in reference:
-        flat = (np.sum(normal * np.asarray(reference["face_normal"], np.float64), axis=1) > math.cos(math.radians(10)))[keep]
+        cos10 = math.cos(math.radians(10))
+        flat = np.sum(normal * np.asarray(reference["face_normal"], np.float64), axis=1) > cos10
+        if "patch_spread" in reference:
+            # the patch inside the cube is one flat face too
+            flat &= np.asarray(reference["patch_spread"], np.float64) > cos10
+        flat = flat[keep]
         gf, ge = good & flat[:, None], good & ~flat[:, None]
         n_flat = int(flat.sum())
         flat_rmse = float(np.sqrt(np.mean(d[gf] ** 2))) if gf.any() else float("nan")
@@ -567,6 +726,7 @@ def compare(job_dir, reference, floor=DEFAULT_FLOOR, b=None) -> dict:
         "worst_surface_error": float(worst),
         "surface_target": SURFACE_TARGET,
         "voxel_rmse_target": VOXEL_RMSE_TARGET,
+        "reference_patch": int(reference.get("patch", 1)),
         "meets_surface_target": bool(worst < SURFACE_TARGET),
         "meets_voxel_target": bool(rmse < VOXEL_RMSE_TARGET),
     }
@@ -588,13 +748,15 @@ def format_report(report, seconds=None, samples=None) -> str:
     lines += [
         f"per-voxel relative RMSE: {100 * report['voxel_rel_rmse']:.2f}% (R {100 * c[0]:.2f}%, G {100 * c[1]:.2f}%, "
         f"B {100 * c[2]:.2f}%) over {report['voxels_used']}/{report['voxels']} voxels with B_ref > {report['floor']:.4g}",
-        f"  on flat faces ({report['voxels_flat']} voxels, normal within 10 deg of the face): "
+        f"  on flat faces ({report['voxels_flat']} voxels, normal within 10 deg of the face, one face in the cube): "
         f"{100 * report['voxel_rel_rmse_flat']:.2f}%; edge/corner voxels: {100 * report['voxel_rel_rmse_edge']:.2f}%",
         f"reference noise: per voxel RMS {100 * report['ref_voxel_rel_noise']:.2f}% (median "
         f"{100 * report['ref_voxel_rel_noise_median']:.2f}%); RMSE without it {100 * report['voxel_rel_rmse_denoised']:.2f}%",
         f"targets: surface means within {100 * report['surface_target']:.0f}% -> worst {100 * report['worst_surface_error']:.2f}% "
         f"({'met' if report['meets_surface_target'] else 'NOT met'}); per-voxel RMSE < {100 * report['voxel_rmse_target']:.0f}% "
         f"({'met' if report['meets_voxel_target'] else 'NOT met'})",
+        f"reference per voxel: the mean over {report['reference_patch']} points of the surface inside its cube"
+        if report.get("reference_patch", 1) > 1 else "reference per voxel: B at the one nearest surface point",
     ]
     if samples is not None or seconds is not None:
         lines.append(f"reference: {samples} paths per voxel, {seconds:.1f}s")

@@ -34,12 +34,13 @@ from pipeline.stores import (
 from workers import jit
 from workers.grid import Grid, grid_for_bounds
 from workers.lines import NORMAL_SCALE, quantize_normals
+from workers.coverage import outline_coverage
 from workers.octree import build_octree, depth_for, morton_order
 from workers.accelerate import anderson_mix, extrapolate, ratio_bounds, remaining_error
 from workers.propagate import direction_weights, gauss_seidel_rows, jacobi_rows, weight_scales
 from workers.sphere import direction_solid_angles, discrete_sphere
 from workers.visibility import front_counts, trace_rows
-from workers.voxelize import voxelize
+from workers.voxelize import outline_edges, voxelize
 
 # Bump when the line walk or its own-surface rule changes: stores traced by
 # an older walk must not be reused.
@@ -119,7 +120,9 @@ def voxelize_stage(config: JobConfig, job: JobDir, verbose=True) -> Voxels:
     tri_area = 0.5 * np.linalg.norm(np.cross(scene.triangles[:, 1] - scene.triangles[:, 0],
                                              scene.triangles[:, 2] - scene.triangles[:, 0]), axis=1)
     mesh_area = np.bincount(scene.triangle_material, weights=tri_area, minlength=len(scene.materials))
-    weight = emission_weights(normal, covered, share, crease, material, mesh_area, grid.h)
+    material, rim, rim_area = emitter_rims(grid.to_grid(scene.triangles), scene.triangle_material, exitance, ijk, material,
+                                           normal, grid.dims)
+    weight = emission_weights(normal, covered, share, crease, material, mesh_area, grid.h, rim, rim_area)
     order = morton_order(ijk)
     ijk, normal, material, weight, crease = ijk[order], normal[order], material[order], weight[order], crease[order]
     nq = quantize_normals(normal)
@@ -157,7 +160,73 @@ def voxelize_stage(config: JobConfig, job: JobDir, verbose=True) -> Voxels:
     )
 
 
-def emission_weights(normal, covered, share, crease, material, mesh_area, h):
+def emitter_rims(tri_grid, triangle_material, exitance, ijk, material, normal, dims):
+    """Voxels on the outline of an emitting surface, and the emitter's exact area in each.
+
+    Returns ``material (N,)`` with the rim voxels of coplanar non-emitters
+    given to the emitter that passes through them, ``rim (N,) bool`` and
+    ``area (N,) float64`` voxel^2 (see ``workers.coverage``).
+    """
+    material = np.array(material, copy=True)
+    rim = np.zeros(len(ijk), bool)
+    area = np.zeros(len(ijk))
+    emitting = np.flatnonzero(np.asarray(exitance).max(axis=1) > 0)
+    if not np.isin(triangle_material, emitting).any():
+        return material, rim, area
+    # an edge that another triangle of any material shares is no outline: there the
+    # surface goes on in another material (the bands of a sphere, a panel built onto a
+    # wall), and the voxels along it are covered.  The Cornell light's edges are its own.
+    outline_all = outline_edges(np.ascontiguousarray(tri_grid, np.float64))
+    ijk_c = np.ascontiguousarray(ijk)
+    normal_c = np.ascontiguousarray(normal)
+    for m in emitting:
+        sel = triangle_material == m
+        tri = np.ascontiguousarray(tri_grid[sel], np.float64)
+        outline = np.ascontiguousarray(outline_all[sel])
+        own = material == m
+        if len(tri) == 0 or not own.any() or not outline.any():
+            continue  # a closed emitter: every voxel is covered
+        free = ~np.isin(material, emitting)
+        r, claimed, a = outline_coverage(tri, outline, ijk_c, normal_c, own, free, np.asarray(dims, np.int64))
+        material[claimed] = m
+        rim |= r
+        area[r] = a[r]
+    return material, rim, area
+
+
+def _fill_rims(weight, column_area, rim, material, mesh_area, rounds=8):
+    """Scale each emitter's rim weights so that its voxels radiate exactly ``E * mesh_area``.
+
+    A rim voxel's own cube holds only part of its column's surface where the
+    emitter is tilted against the grid (at 45 degrees about 1/sqrt(2)), and
+    the rest may lie in a cube that is no voxel: a tilted light loses about 2%
+    of its power that way.  The rim takes up the difference between the mesh
+    power and the interior's, no weight above 1 (the surplus goes to the
+    rim voxels left below 1).  Only where that is a correction (the rim's
+    power moves by at most 2x): an interior that already radiates more than
+    the mesh (the staircase of a curved emitter) is left as it is.
+    """
+    weight = weight.copy()
+    for m in np.unique(material[rim]):
+        sel = rim & (material == m)
+        interior = float((weight * column_area)[(material == m) & ~rim].sum())
+        need = float(mesh_area[m]) - interior
+        for _ in range(rounds):
+            free = sel & (weight < 1.0)
+            fixed = float((weight * column_area)[sel & ~free].sum())
+            have = float((weight * column_area)[free].sum())
+            if have <= 0.0:
+                break
+            scale = (need - fixed) / have
+            if not 0.5 <= scale <= 2.0:
+                break
+            weight[free] = np.minimum(weight[free] * scale, 1.0)
+            if abs(scale - 1.0) < 1e-12:
+                break
+    return weight
+
+
+def emission_weights(normal, covered, share, crease, material, mesh_area, h, rim=None, rim_area=None):
     """Fraction of its exitance each voxel emits, ``(N,) float64``.
 
     * A voxel holding a pixel-centre sample is covered by its surface and
@@ -174,6 +243,11 @@ def emission_weights(normal, covered, share, crease, material, mesh_area, h):
       the covered fraction of its column (``covered`` from the
       voxelizer, voxel^2; a voxel looks like ``1 / max|n_i|`` voxel^2 of its
       surface from afar).
+    * Where ``rim`` is given (the voxels an outline edge of an emitter
+      passes through, :func:`emitter_rims`), those emit the exact fraction
+      ``rim_area / column`` instead (pixel centres round the outline to
+      whole pixels, about half a voxel times the perimeter), scaled so that
+      the emitter radiates exactly its mesh power (:func:`_fill_rims`).
     * An emitter whose voxels would then radiate more than 1.5 times its
       mesh power ``E * mesh_area`` is smaller than its voxels (a light
       smaller than a voxel, a thin strip): all its voxels are scaled down to
@@ -186,6 +260,9 @@ def emission_weights(normal, covered, share, crease, material, mesh_area, h):
     # shares are sums of float32 sample weights: snap the whole ones
     share = np.where(share > 1.0 - 1e-5, 1.0, share)
     weight = np.where(crease > 0, 1.0, np.where(share > 0, np.minimum(share, 1.0), np.minimum(covered / column, 1.0)))
+    if rim is not None:
+        weight = np.where(rim, np.minimum(rim_area / column, 1.0), weight)
+        weight = _fill_rims(weight, column * h * h, rim, material, mesh_area)
     power = np.bincount(material, weights=weight * column * h * h, minlength=len(mesh_area))
     too_big = power > 1.5 * mesh_area
     scale = np.where(too_big, mesh_area / np.where(power > 0, power, 1.0), 1.0)
@@ -557,6 +634,9 @@ def propagation_key(vox: Voxels, vis: Visibility, config: JobConfig) -> str:
         p.normalize_weights, p.extrapolate, *([("anderson", p.anderson)] if p.anderson else []),
         # likewise the weights: jobs with the paper's keep their keys
         *([("direction_weights", p.direction_weights)] if p.direction_weights != "faces" else []),
+        # checkpoints hold error bounds: since they are relative to max |B - E|, not max |B|,
+        # an older checkpoint's "converged" no longer means the same
+        ("error_scale", "reflected"),
     )
 
 
@@ -594,7 +674,7 @@ def propagation_stage(config: JobConfig, job: JobDir, vox: Voxels, vis: Visibili
     )
     job.set_status(stage="propagate")
     if p.anderson:
-        return _anderson_loop(config, job, sweep, key, q, b, it0, start[1] if start else {}, history, verbose)
+        return _anderson_loop(config, job, sweep, key, q, b, emit, it0, start[1] if start else {}, history, verbose)
 
     converged = bool(history and history[-1]["bound"] < p.tolerance)
     it = it0
@@ -604,7 +684,7 @@ def propagation_stage(config: JobConfig, job: JobDir, vox: Voxels, vis: Visibili
         b = sweep(b)
         it += 1
         delta = b - b_old
-        top = float(np.abs(b).max()) if n else 0.0
+        top = _error_scale(b, emit)
         rel = float(np.abs(delta).max()) / top if top > 0 else 0.0
         bound = _contraction_bound(rel, q)
         lo = hi = used = None
@@ -650,7 +730,23 @@ def _finish_propagation(config, job, key, b, it, history, it0, converged, verbos
     return Radiosity(b, it, history, it0)
 
 
-def _anderson_loop(config, job, sweep, key, q, b, it0, state, history, verbose):
+def _error_scale(b, emit):
+    """What the error bound is relative to: the brightest reflected radiosity, max |B - E|.
+
+    Relative to max |B| the bound would be relative to the lights: in the
+    Cornell box the light's B is 120 times the brightest wall's, and a bound
+    of 1e-3 of it left the walls 1% short of the converged answer.  The
+    emitted part E is exact from the first sweep; what the iteration still
+    changes is the reflected part.  Falls back to max |B| where nothing
+    reflects.
+    """
+    if len(b) == 0:
+        return 0.0
+    top = float(np.abs(b - emit).max())
+    return top if top > 0 else float(np.abs(b).max())
+
+
+def _anderson_loop(config, job, sweep, key, q, b, emit, it0, state, history, verbose):
     """The propagation loop with Anderson mixing (``[propagation] anderson = m``).
 
     Each sweep maps the mixed iterate x to S(x); the error bound is the
@@ -677,7 +773,7 @@ def _anderson_loop(config, job, sweep, key, q, b, it0, state, history, verbose):
         last = sweep(b)
         it += 1
         f = last - b
-        top = float(np.abs(last).max()) if n else 0.0
+        top = _error_scale(last, emit)
         change = float(np.abs(f).max()) if n else 0.0
         rel = change / top if top > 0 else 0.0
         bound = _contraction_bound(rel, q)

@@ -1,12 +1,16 @@
 """The pipeline against an external reference: the Cornell box path-traced by Mitsuba 3.
 
-``tests/data/cornell_reference.npz`` holds Mitsuba's radiosity at every voxel
-of the default Cornell job (``pipeline/reference.py``; regenerate with
-``python bench/mitsuba_reference.py JOBDIR --store tests/data/cornell_reference.npz``
-on a job of ``configs/cornell_box/cornell_box.toml``).  The end-to-end test
-needs no Mitsuba: it reruns the default job and compares with the stored
-reference.  The targets are those of issue 3: every surface's mean B within
-3% per channel, and a per-voxel relative RMSE under 10%.
+``tests/data/cornell_reference.npz`` holds Mitsuba's radiosity at 20,000
+random voxels of the default Cornell job (``configs/cornell_box/cornell_box.toml``),
+``tests/data/cornell_walk_reference.npz`` at 12,000 of the paper's line walk at
+resolution 64 (``cornell_box_walk.toml``); each voxel's value is the mean over
+4 points of its surface inside its cube (``pipeline/reference.py``).
+Regenerate with ``python bench/mitsuba_reference.py JOBDIR --subset 20000
+--store tests/data/cornell_reference.npz`` on a job of the config (12000 and
+``cornell_walk_reference.npz`` for the walk).  The end-to-end tests need no
+Mitsuba: they rerun the job and compare with the stored reference.  The
+targets are those of issue 3: every surface's mean B within 3% per channel,
+and a per-voxel relative RMSE under 10%.
 
 The tests of the reference machinery itself need Mitsuba and are skipped
 without it.
@@ -24,23 +28,24 @@ from pipeline import reference as R
 
 ROOT = Path(__file__).resolve().parents[1]
 CONFIG = ROOT / "configs" / "cornell_box" / "cornell_box.toml"
-CONFIG_PARALLEL = ROOT / "configs" / "cornell_box" / "cornell_box_parallel.toml"
+CONFIG_WALK = ROOT / "configs" / "cornell_box" / "cornell_box_walk.toml"
 STORED = ROOT / "tests" / "data" / "cornell_reference.npz"
+STORED_WALK = ROOT / "tests" / "data" / "cornell_walk_reference.npz"
 
 
 # ----------------------------------------------------------------------------
 # end to end, no Mitsuba needed
 
 
-def _default_cornell_against_stored(tmp_path_factory, config_path):
+def _cornell_against_stored(tmp_path_factory, config_path, stored):
     import pipeline
     from pipeline.config import load_config
     from pipeline.scene import load_scene
     from pipeline.stores import JobDir
 
-    if not STORED.is_file():
-        pytest.fail(f"{STORED} is missing: {R.REGENERATE_HINT}")
-    ref = R.load_reference(STORED)
+    if not stored.is_file():
+        pytest.fail(f"{stored} is missing: {R.REGENERATE_HINT}")
+    ref = R.load_reference(stored)
     config = load_config(config_path)
     job = tmp_path_factory.mktemp("reference") / "job"
     pipeline.run(config, job, verbose=False)
@@ -50,60 +55,58 @@ def _default_cornell_against_stored(tmp_path_factory, config_path):
     ijk = np.asarray(zarr.open_group(str(JobDir(job).store_path), mode="r")["voxels/ijk"][...])
     if len(ijk) != ref["n_voxels"] or not np.array_equal(ijk[ref["ids"]], ref["ijk"]):
         pytest.fail(
-            f"the default Cornell job's voxels ({len(ijk)}) no longer match those of the stored Mitsuba reference "
+            f"the voxels of {config_path.name}'s job ({len(ijk)}) no longer match those of {stored.name} "
             f"({ref['n_voxels']}): {R.REGENERATE_HINT}"
         )
     digest = R.scene_hash(load_scene(config), config.scene.background, config.voxelization.resolution)
     if digest != ref["config_hash"]:
-        pytest.fail(f"the default Cornell scene (triangles, materials) changed since the reference was stored: {R.REGENERATE_HINT}")
+        pytest.fail(f"the Cornell scene (triangles, materials) changed since {stored.name} was stored: {R.REGENERATE_HINT}")
     return R.compare(job, ref)
 
 
 @pytest.fixture(scope="module")
 def cornell_comparison(tmp_path_factory):
-    return _default_cornell_against_stored(tmp_path_factory, CONFIG)
+    return _cornell_against_stored(tmp_path_factory, CONFIG, STORED)
 
 
 @pytest.fixture(scope="module")
-def cornell_parallel_comparison(tmp_path_factory):
-    # the shipped twin of the default config; the scene-hash check below keeps the two in step
-    return _default_cornell_against_stored(tmp_path_factory, CONFIG_PARALLEL)
+def cornell_walk_comparison(tmp_path_factory):
+    return _cornell_against_stored(tmp_path_factory, CONFIG_WALK, STORED_WALK)
 
 
-# Measured at the default settings (resolution 64, R = 20): worst surface mean -5.3% (the floor:
-# block shadows one voxel too wide; -6.8% with the paper's face weights, which also find the
-# light 5% dim along the axis), per-voxel relative RMSE 31% (edge voxels and the weak G/B
-# channels of the coloured walls).  The issue's targets are not met yet: strict xfail, so the
-# day they are met these tests fail and must lose the mark.
-TARGETS_NOT_MET = pytest.mark.xfail(strict=True, reason="issue 3 targets not met at the default settings")
+# Measured at the default settings (resolution 160, R = 20, parallel lines): worst surface mean
+# -2.24% (the floor), per-voxel relative RMSE 16.2% (9.4% on flat faces; the edge
+# and corner voxels, whose normal blends faces that their cube holds in other proportions, and
+# the weak G/B channels of the coloured walls make the rest).  The per-voxel target is not met
+# yet: strict xfail, so the day it is met the test fails and must lose the mark.
+TARGET_NOT_MET = pytest.mark.xfail(strict=True, reason="issue 3's per-voxel target not met at the default settings")
+
+
+def _worst(report):
+    return max(abs(e) for s in report["surfaces"] for e in s["rel_error"])
 
 
 @pytest.mark.slow
 def test_cornell_accuracy_does_not_regress(cornell_comparison):
     report = cornell_comparison
-    worst = max(abs(e) for s in report["surfaces"] for e in s["rel_error"])
-    # measured 5.34% (6.84% with the paper's face weights, 7.82% before the voxelizer's area/share fix)
-    assert worst < 0.065, R.format_report(report)
-    assert report["voxel_rel_rmse"] < 0.34, R.format_report(report)  # measured 30.7%
-    light = next(s for s in report["surfaces"] if s["surface"] == "light")
-    assert all(abs(e) < 0.01 for e in light["rel_error"])  # the emitter itself: -0.6%
-
-
-@pytest.mark.slow
-def test_cornell_parallel_lines_accuracy_does_not_regress(cornell_parallel_comparison):
-    # the default Cornell job with parallel-lines visibility (Jacobi): measured worst surface
-    # -6.14% (the floor, as with the walk: -5.34%; -7.32% with the face weights), per-voxel
-    # RMSE 34.6% (walk 30.7%)
-    report = cornell_parallel_comparison
-    worst = max(abs(e) for s in report["surfaces"] for e in s["rel_error"])
-    assert worst < 0.075, R.format_report(report)
-    assert report["voxel_rel_rmse"] < 0.38, R.format_report(report)
+    assert _worst(report) < 0.03, R.format_report(report)  # measured 2.24%
+    assert report["voxel_rel_rmse"] < 0.18, R.format_report(report)  # measured 16.2%
     light = next(s for s in report["surfaces"] if s["surface"] == "light")
     assert all(abs(e) < 0.01 for e in light["rel_error"])
 
 
 @pytest.mark.slow
-@TARGETS_NOT_MET
+def test_cornell_walk_accuracy_does_not_regress(cornell_walk_comparison):
+    # the paper's line walk at resolution 64: measured worst surface -5.52% (the floor: the
+    # blocks' shadows come out too wide), per-voxel RMSE 33.0%
+    report = cornell_walk_comparison
+    assert _worst(report) < 0.065, R.format_report(report)
+    assert report["voxel_rel_rmse"] < 0.36, R.format_report(report)
+    light = next(s for s in report["surfaces"] if s["surface"] == "light")
+    assert all(abs(e) < 0.01 for e in light["rel_error"])
+
+
+@pytest.mark.slow
 def test_cornell_surface_means_match_mitsuba(cornell_comparison):
     report = cornell_comparison
     table = R.format_report(report)
@@ -116,7 +119,7 @@ def test_cornell_surface_means_match_mitsuba(cornell_comparison):
 
 
 @pytest.mark.slow
-@TARGETS_NOT_MET
+@TARGET_NOT_MET
 def test_cornell_per_voxel_rmse_against_mitsuba(cornell_comparison):
     report = cornell_comparison
     assert report["voxels_used"] > 0.9 * report["voxels"]  # the floor under the blocks is left out
@@ -126,9 +129,11 @@ def test_cornell_per_voxel_rmse_against_mitsuba(cornell_comparison):
     )
 
 
-def test_stored_reference_is_quiet_enough():
+@pytest.mark.parametrize("stored", [STORED, STORED_WALK], ids=["default", "walk"])
+def test_stored_reference_is_quiet_enough(stored):
     """The stored reference's own noise is far below the errors it measures."""
-    ref = R.load_reference(STORED)
+    ref = R.load_reference(stored)
+    assert ref["patch"] == 4
     lit = ref["b_ref"].sum(axis=1) > R.DEFAULT_FLOOR * np.median(ref["b_ref"].sum(axis=1))
     rel = ref["stderr"][lit] / ref["b_ref"][lit]
     assert np.sqrt(np.mean(rel**2)) < 0.3 * R.VOXEL_RMSE_TARGET
@@ -157,6 +162,43 @@ def test_closest_point_on_triangles_matches_dense_sampling():
         assert np.all(d2[:, t] <= dense + 1e-12)
         assert np.all(np.sqrt(d2[:, t]) >= np.sqrt(dense) - 0.05)
         assert np.allclose(np.sum((p - q[:, t]) ** 2, axis=1), d2[:, t])
+
+
+def _quad(corners):
+    a, b, c, d = (np.asarray(x, float) for x in corners)
+    return [np.array([a, b, c]), np.array([a, c, d])]
+
+
+def test_patch_points_cover_the_surface_inside_the_cube():
+    """Points of a flat voxel lie on its face; an edge voxel's points split between its two faces by area."""
+    # a floor y = 0 (normal +y) and a wall x = 0 (normal +x) meeting along the z axis: a concave edge
+    floor = _quad([[0, 0, 0], [0, 0, 10], [10, 0, 10], [10, 0, 0]])
+    wall = _quad([[0, 0, 0], [0, 10, 0], [0, 10, 10], [0, 0, 10]])
+    tri = np.array(floor + wall)
+    assert np.cross(tri[0, 1] - tri[0, 0], tri[0, 2] - tri[0, 0])[1] > 0  # the floor faces +y
+    tmat = np.zeros(len(tri), np.int64)
+    centres = np.array([[5.5, 0.25, 5.5],    # on the floor, 1/4 voxel above it: a flat voxel
+                        [0.25, 0.25, 5.5],   # on the edge: 0.75 of floor and 0.75 of wall in its cube
+                        [5.5, 5.5, 5.5]])    # in the air: no surface in its cube
+    q, face, mat, found, spread = R.patch_points(centres, np.zeros(3, np.int64), tri, tmat, 1.0, k=8, seed=1)
+    assert found.tolist() == [True, True, False]
+    assert np.all(np.abs(q[:2] - centres[:2, None]) <= 0.5 + 1e-12)  # inside the cube
+    assert np.allclose(q[0, :, 1], 0.0) and np.allclose(face[0], [0, 1, 0]) and spread[0] == pytest.approx(1.0)
+    on_floor = np.isclose(q[1, :, 1], 0.0)
+    on_wall = np.isclose(q[1, :, 0], 0.0)
+    assert np.all(on_floor ^ on_wall)
+    # equal areas, 8 strata: exactly 4 points each, each with its own face's normal
+    assert on_floor.sum() == 4 and on_wall.sum() == 4
+    assert np.allclose(face[1][on_floor], [0, 1, 0]) and np.allclose(face[1][on_wall], [1, 0, 0])
+    assert spread[1] == pytest.approx(0.0, abs=1e-12)
+    # the flat voxel's points are spread over its whole 1 x 1 patch: their mean is near its centre
+    many, _, _, _, _ = R.patch_points(centres[:1], np.zeros(1, np.int64), tri, tmat, 1.0, k=400, seed=2)
+    assert np.allclose(many[0].mean(axis=0)[[0, 2]], [5.5, 5.5], atol=0.05)
+    # another material's surface in the cube does not count, unless asked for (then with its material)
+    _, _, _, found_own, _ = R.patch_points(centres[:1], np.ones(1, np.int64), tri, tmat, 1.0, k=4)
+    assert not found_own[0]
+    _, _, mat_any, found_any, _ = R.patch_points(centres[:1], np.ones(1, np.int64), tri, tmat, 1.0, k=4, own_material=False)
+    assert found_any[0] and (mat_any == 0).all()
 
 
 def test_cornell_surface_rule():
@@ -214,6 +256,41 @@ def test_uniform_enclosure_irradiance_equals_exitance():
     se = res["stderr"] / 0.5
     assert np.all(se < 0.02 * e)
     assert np.all(np.abs(h - e) < 3 * se + 1e-6 * e), (h / e, se / e)
+
+
+def test_patch_mean_leaves_out_surface_inside_a_closed_object():
+    """A voxel at the foot of a block: the floor under the block is in its cube, but no one sees it.
+
+    Uniform enclosure as above (every surface emits E; only the floor
+    reflects, 0.5), with a closed block standing on the floor.  The floor
+    outside the block sees E everywhere: B = E + 0.5 E.  Under the block it
+    sees the block's back faces: B = E.  The patch mean must be the first.
+    """
+    pytest.importorskip("mitsuba")
+    tri, face = _closed_cube()
+    block, block_face = _closed_cube(2.0)
+    # outward normals, on [4, 6] x [0, 2] x [4, 6], open at the bottom like the Cornell blocks
+    block = block[block_face != 0][:, [0, 2, 1]] + np.array([4.0, 0.0, 4.0])
+    tri = np.concatenate([tri, block])
+    tm = np.concatenate([(face != 0).astype(np.int64), np.ones(len(block), np.int64)])
+    e = np.array([1.0, 2.0, 3.0])
+    materials = [((0.5, 0.5, 0.5), tuple(e)), ((0.0, 0.0, 0.0), tuple(e))]
+    # the cube [3.5, 4.5] x [-0.25, 0.75] x [4.5, 5.5]: half of its floor lies under the block,
+    # and the block's side x = 4 crosses it
+    centre = np.array([[4.0, 0.25, 5.0]])
+    res = R.radiosity_at_points(
+        tri, tm, materials, centre, np.array([[0.0, 1.0, 0.0]]), np.zeros(1, np.int64), 1.0,
+        samples=4096, passes=8, seed=3, patch=8,
+    )
+    # the same points (same seed), each with its exact B
+    q, _, _, _, _ = R.patch_points(centre, np.zeros(1, np.int64), tri, tm, 1.0, k=8, seed=3)
+    assert np.allclose(q[0, :, 1], 0.0)  # the floor voxel's patch: its material's surface only
+    hidden = q[0, :, 0] > 4.0
+    exact = np.full((8, 1), 1.5) * e
+    assert hidden.any() and (~hidden).any()
+    assert res["patch_hidden"] == hidden.sum()
+    want = exact[~hidden].mean(axis=0)
+    assert np.all(np.abs(res["b_ref"][0] - want) < 3 * res["stderr"][0] + 1e-6 * e), (res["b_ref"] / want, res["stderr"])
 
 
 def test_closed_box_furnace():

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 import trimesh
 
-from pipeline.stages import emission_weights, shard_ranges
+from pipeline.stages import emission_weights, emitter_rims, shard_ranges
 from workers.grid import grid_for_bounds
 from workers.voxelize import voxelize
 
@@ -16,7 +16,10 @@ def voxel_power(tris, normal, grid):
     )
     assert covered.sum() * grid.h**2 == pytest.approx(0.5 * np.linalg.norm(np.cross(tris[:, 1] - tris[:, 0], tris[:, 2] - tris[:, 0]), axis=1).sum())
     area = 0.5 * np.linalg.norm(np.cross(tris[:, 1] - tris[:, 0], tris[:, 2] - tris[:, 0]), axis=1).sum()
-    weight = emission_weights(vnormal, covered, share, np.zeros(len(ijk), np.int8), material, np.array([area]), grid.h)
+    material, rim, rim_area = emitter_rims(grid.to_grid(tris), np.zeros(len(tris), np.int32), np.ones((1, 3)), ijk,
+                                           material, vnormal, grid.dims)
+    weight = emission_weights(vnormal, covered, share, np.zeros(len(ijk), np.int8), material, np.array([area]), grid.h,
+                              rim, rim_area)
     column = grid.h**2 / np.abs(vnormal.astype(np.float64)).max(axis=1)
     return (weight * column).sum(), weight, centred
 
@@ -30,10 +33,10 @@ def test_free_standing_emitter_keeps_its_power(tilt, shift):
     normal = np.cross(quad[1] - quad[0], quad[3] - quad[0])
     normal /= np.linalg.norm(normal)
     power, weight, centred = voxel_power(tris, normal, grid_for_bounds([0, 0, 0], [20, 20, 20], 20))
-    assert (~centred).any() and (weight[~centred] == 0).all()  # the ring holds no area
+    assert (weight >= 0).all() and (weight <= 1).all()
     assert np.median(weight[centred]) == 1.0
-    # pixel centres on the outline count half: what is left is the rounding of the pixel count
-    assert power == pytest.approx(13.7 * 9.3, rel=0.08)
+    # the voxels along the outline emit the light's exact area in them
+    assert power == pytest.approx(13.7 * 9.3, rel=1e-6)  # float32 normals
 
 
 @pytest.mark.parametrize("corner", [(5.2, 5.3, 5.1), (5.4, 5.05, 5.1)])
@@ -43,6 +46,39 @@ def test_light_smaller_than_a_voxel_keeps_its_power(corner):
     grid = grid_for_bounds([0, 0, 0], [10, 10, 10], 10)
     power, weight, centred = voxel_power(tri, np.array([0.0, 0.0, 1.0]), grid)
     assert power == pytest.approx(0.045, rel=1e-6)
+
+
+def test_light_in_a_ceiling_keeps_its_power_wherever_it_sits():
+    # the Cornell case: a light coplanar with its ceiling, at 20 random offsets against the grid;
+    # by pixel centres alone its area would be rounded to whole pixels (up to +-2.4% on the Cornell box)
+    rng = np.random.default_rng(3)
+    w, h = 6.3, 4.1
+    grid = grid_for_bounds([0, 0, 0], [33, 33, 11], 33)
+    claimed = 0
+    for _ in range(20):
+        x0, y0 = 8.0 + rng.random(2) * 10.0
+        q = lambda a: np.array([a[0], a[1], a[2]])
+        quads = [[[1.2, 1.4, 5.5], [31.1, 1.4, 5.5], [31.1, 30.8, 5.5], [1.2, 30.8, 5.5]],
+                 [[x0, y0, 5.5], [x0 + w, y0, 5.5], [x0 + w, y0 + h, 5.5], [x0, y0 + h, 5.5]]]
+        tris = np.array([[q(c[0]), q(c[1]), q(c[2])] for c in quads] + [[q(c[0]), q(c[2]), q(c[3])] for c in quads])
+        tmat = np.array([0, 1, 0, 1], np.int32)
+        ijk, vnormal, material, centred, spread, covered, share = voxelize(
+            grid.to_grid(tris), np.broadcast_to([0.0, 0.0, 1.0], tris.shape).copy(), tmat,
+            np.array([0, 1], np.int32), np.array(grid.dims), with_centred=True,
+        )
+        exitance = np.array([[0.0, 0.0, 0.0], [1.0, 1.0, 1.0]])
+        by_centres = material
+        material, rim, rim_area = emitter_rims(grid.to_grid(tris), tmat, exitance, ijk, material, vnormal, grid.dims)
+        mesh_area = np.array([29.9 * 29.4 - w * h, w * h])
+        weight = emission_weights(vnormal, covered, share, np.zeros(len(ijk), np.int8), material, mesh_area, grid.h,
+                                  rim, rim_area)
+        assert weight[material == 1].sum() == pytest.approx(w * h, rel=1e-6)
+        # the light claims the ceiling's voxels along its rim: exactly the columns it overlaps
+        cols = {(int(a), int(b)) for a, b, _ in ijk[material == 1]}
+        (u0, v0), (u1, v1) = ((np.array(c) - np.asarray(grid.origin)[:2]) / grid.h for c in ((x0, y0), (x0 + w, y0 + h)))
+        assert cols == {(a, b) for a in range(int(u0), int(u1) + 1) for b in range(int(v0), int(v1) + 1)}
+        claimed += int((by_centres[material == 1] != 1).sum())
+    assert claimed > 0  # the ceiling's pixel centres had decided some of those voxels
 
 
 def test_closed_box_emits_everywhere_fully():

@@ -444,6 +444,21 @@ def _seamless_edges(tri, axis):
     return np.ascontiguousarray(skip.reshape(3, t_count).T), np.ascontiguousarray(shared.reshape(3, t_count).T)
 
 
+def outline_edges(triangles):
+    """``(T, 3) bool``: edge ``e`` (vertex e to e + 1) of triangle t lies on the outline of the surface.
+
+    An outline edge is one no other of the given triangles has (same vertex
+    coordinates): the rim of an open surface.  A closed mesh has none.
+    """
+    tri = np.asarray(triangles, np.float64)
+    if len(tri) == 0:
+        return np.zeros((0, 3), bool)
+    geo = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    axis = np.argmax(np.abs(geo), axis=1).astype(np.int64)
+    _, shared = _seamless_edges(tri, axis)
+    return ~shared
+
+
 def voxelize(triangles, corner_normals, triangle_material, material_priority, dims, with_centred=False):
     """Voxelize a triangle mesh into a surface voxel set with normals and materials.
 

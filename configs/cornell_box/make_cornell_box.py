@@ -9,7 +9,10 @@ rewrite, deterministically:
 ``parts/<part>.obj``
     The same triangles, one file per part, without materials.
 ``cornell_box.toml``
-    Job config for the single OBJ (materials from the MTL).
+    Job config for the single OBJ (materials from the MTL): the default job.
+``cornell_box_walk.toml``
+    The same scene with the paper's line walk at resolution 64 (quick, and
+    the reference method).
 ``cornell_box_parts.toml``
     The per-part files with ``[materials.*]`` tables holding the MTL values.
 ``cornell_box_parts_relit.toml``
@@ -202,37 +205,7 @@ def _vec(v) -> str:
     return "[" + ", ".join(_num(c) for c in v) + "]"
 
 
-SETTINGS = """\
-[voxelization]
-# Voxels along the longest side of the scene bounds (559.2 mm here): h = 8.7 mm,
-# about 25k surface voxels.  Chosen with bench/defaults.py (README, "Choosing
-# resolution and R"): the per-surface error against a fine run and the time.
-resolution = 64
-
-[visibility]
-# Radius R (in voxels) of the discrete sphere Sigma_R (paper, section 3.2):
-# |Sigma_20| = 4026 directions, about 2000 per front hemisphere.  Below R = 16
-# the light (15 x 12 voxels) is sampled by too few directions from the far
-# walls and the images show rings.
-radius = 20
-# Surface voxels per shard: one dask task, traced and written as a unit, then
-# marked done.  About 7 shards here: enough to keep 2 workers busy and to make
-# resume worthwhile, few enough that task overhead stays under 1%.
-shard_voxels = 4096
-# Surface voxels per zarr chunk (a multiple divides shard_voxels): 1024 rows of
-# about 2000 int32 = 8 MB raw, 1.6 MB on disk, "blocks of a few MB" (section 4.3).
-chunk_voxels = 1024
-
-[propagation]
-# Relaxation of B = E + rho * sum(B(I(x, v)) cos A) (paper, section 3.3):
-# "jacobi" or "gauss-seidel" (in place, converges in fewer sweeps).
-method = "gauss-seidel"
-# Stop after this many sweeps ...
-max_iterations = 200
-# ... or once the bound on the remaining relative error of B,
-# change * q / (1 - q) with q the contraction factor, falls below this.
-tolerance = 1e-3
-
+CAMERA = """\
 [[cameras]]
 # The published Cornell camera: focal length 35 mm, 25 mm film, i.e. a vertical
 # field of view of 2 atan(12.5 / 35) = 39.3 degrees.
@@ -245,10 +218,75 @@ width = 256
 height = 256
 """
 
+SETTINGS = """\
+[voxelization]
+# Voxels along the longest side of the scene bounds (559.2 mm here): h = 3.5 mm,
+# about 156k surface voxels.  The coarsest resolution at which every surface's
+# mean B is within issue 3's 3% of Mitsuba 3 (README, "Accuracy against
+# Mitsuba 3": worst 2.5% here, 2.7% at 144, 2.9% at 176, but 3.4% at 128 and
+# 5.4% at 64, where the blocks' shadows come out too wide).
+resolution = 160
 
-def write_single_config(path: Path) -> None:
+[visibility]
+# Radius R (in voxels) of the discrete sphere Sigma_R (paper, section 3.2):
+# |Sigma_20| = 4026 directions, about 2000 per front hemisphere.  Below R = 16
+# the light is sampled by too few directions from the far walls and the
+# images show rings.
+radius = 20
+# Families of parallel lines (workers/parallel_lines.py): one O(N) pass per
+# direction pair, whatever the line length.  The paper's octree line walk
+# stays as the reference method: cornell_box_walk.toml.
+method = "parallel"
+# Direction pairs per dask task: 0 picks about 16 M entries (64 MB before
+# compression), about 40 tasks here: both workers busy, and an interruption
+# loses at most one task per worker.
+pairs_per_shard = 0
+
+[propagation]
+# Relaxation of B = E + rho * sum(B(I(x, v)) cos A) (paper, section 3.3).
+# "jacobi", the only choice with parallel lines (each voxel's directions are
+# spread over the whole store).
+method = "jacobi"
+# Stop after this many sweeps ...
+max_iterations = 200
+# ... or once the bound on the remaining error of B, change * q / (1 - q) with
+# q the contraction factor, relative to the brightest reflected B (max |B - E|),
+# falls below this.
+tolerance = 1e-3
+
+""" + CAMERA
+
+WALK_SETTINGS = """\
+[voxelization]
+# The paper's method at a quick size: h = 8.7 mm, about 25k surface voxels
+# (worst surface 5.4% off Mitsuba 3; the default config uses 160).
+resolution = 64
+
+[visibility]
+# |Sigma_20| = 4026 directions, about 2000 per front hemisphere.
+radius = 20
+# The paper's octree line walk (section 4.1), one line per voxel and direction.
+method = "walk"
+# Surface voxels per shard: one dask task, traced and written as a unit, then
+# marked done.  About 7 shards here: enough to keep 2 workers busy and to make
+# resume worthwhile, few enough that task overhead stays under 1%.
+shard_voxels = 4096
+# Surface voxels per zarr chunk (a multiple divides shard_voxels): 1024 rows of
+# about 2000 int32 = 8 MB raw, 1.6 MB on disk, "blocks of a few MB" (section 4.3).
+chunk_voxels = 1024
+
+[propagation]
+# "gauss-seidel": in place, in fewer sweeps than "jacobi" (rows of one voxel).
+method = "gauss-seidel"
+max_iterations = 200
+tolerance = 1e-3
+
+""" + CAMERA
+
+
+def write_single_config(path: Path, settings: str = SETTINGS, title: str = "Cornell box, one OBJ.") -> None:
     text = f"""\
-# Cornell box, one OBJ.  Generated by make_cornell_box.py; the numbers below may
+# {title}  Generated by make_cornell_box.py; the numbers below may
 # be retuned, the keys stay.
 
 [[objects]]
@@ -256,7 +294,7 @@ def write_single_config(path: Path) -> None:
 mesh = "cornell_box.obj"
 # no material key: reflectance and exitance come from cornell_box.mtl (Kd, Ke)
 
-{SETTINGS}"""
+{settings}"""
     path.write_text(text)
 
 
@@ -290,6 +328,8 @@ def main() -> None:
     for part in PARTS:
         write_obj(parts_dir / f"{part}.obj", [part], None)
     write_single_config(HERE / "cornell_box.toml")
+    write_single_config(HERE / "cornell_box_walk.toml", WALK_SETTINGS,
+                        "Cornell box, one OBJ, with the paper's line walk at resolution 64.")
     write_parts_config(
         HERE / "cornell_box_parts.toml", MATERIALS, "Cornell box, one OBJ per part, materials from the config."
     )
