@@ -94,7 +94,7 @@ VOXEL_RMSE_TARGET = 0.10
 CORNELL_MATERIALS = ("cornell_box:light", "cornell_box:green", "cornell_box:red", "cornell_box:white")
 REGENERATE_HINT = ("regenerate it with: python bench/mitsuba_reference.py JOBDIR --subset 20000 --store "
                    "tests/data/cornell_reference.npz (on a job of configs/cornell_box/cornell_box.toml; "
-                   "--subset 12000 and cornell_walk_reference.npz for cornell_box_walk.toml)")
+                   "no --subset and cornell_walk_reference.npz for cornell_box_walk.toml)")
 
 
 def _mitsuba():

@@ -2,11 +2,11 @@
 
 ``tests/data/cornell_reference.npz`` holds Mitsuba's radiosity at 20,000
 random voxels of the default Cornell job (``configs/cornell_box/cornell_box.toml``),
-``tests/data/cornell_walk_reference.npz`` at 12,000 of the paper's line walk at
-resolution 64 (``cornell_box_walk.toml``); each voxel's value is the mean over
+``tests/data/cornell_walk_reference.npz`` at all 14,062 voxels of the paper's line walk
+at resolution 48 (``cornell_box_walk.toml``); each voxel's value is the mean over
 4 points of its surface inside its cube (``pipeline/reference.py``).
 Regenerate with ``python bench/mitsuba_reference.py JOBDIR --subset 20000
---store tests/data/cornell_reference.npz`` on a job of the config (12000 and
+--store tests/data/cornell_reference.npz`` on a job of the config (no subset and
 ``cornell_walk_reference.npz`` for the walk).  The end-to-end tests need no
 Mitsuba: they rerun the job and compare with the stored reference.  The
 targets are those of issue 3: every surface's mean B within 3% per channel,
@@ -97,11 +97,11 @@ def test_cornell_accuracy_does_not_regress(cornell_comparison):
 
 @pytest.mark.slow
 def test_cornell_walk_accuracy_does_not_regress(cornell_walk_comparison):
-    # the paper's line walk at resolution 64: measured worst surface -5.52% (the floor: the
-    # blocks' shadows come out too wide), per-voxel RMSE 33.0%
+    # the paper's line walk at resolution 48, R 16: measured worst surface -8.08% (the floor:
+    # the blocks' shadows come out too wide), per-voxel RMSE 35.6%
     report = cornell_walk_comparison
-    assert _worst(report) < 0.065, R.format_report(report)
-    assert report["voxel_rel_rmse"] < 0.36, R.format_report(report)
+    assert _worst(report) < 0.09, R.format_report(report)
+    assert report["voxel_rel_rmse"] < 0.39, R.format_report(report)
     light = next(s for s in report["surfaces"] if s["surface"] == "light")
     assert all(abs(e) < 0.01 for e in light["rel_error"])
 

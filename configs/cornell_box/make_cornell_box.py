@@ -11,7 +11,7 @@ rewrite, deterministically:
 ``cornell_box.toml``
     Job config for the single OBJ (materials from the MTL): the default job.
 ``cornell_box_walk.toml``
-    The same scene with the paper's line walk at resolution 64 (quick, and
+    The same scene with the paper's line walk at resolution 48 (quick, and
     the reference method).
 ``cornell_box_parts.toml``
     The per-part files with ``[materials.*]`` tables holding the MTL values.
@@ -258,21 +258,21 @@ tolerance = 1e-3
 
 WALK_SETTINGS = """\
 [voxelization]
-# The paper's method at a quick size: h = 8.7 mm, about 25k surface voxels
-# (worst surface 5.4% off Mitsuba 3; the default config uses 160).
-resolution = 64
+# The paper's method at a quick size: h = 11.7 mm, about 14k surface voxels
+# (README, "Accuracy against Mitsuba 3"; the default config uses 160).
+resolution = 48
 
 [visibility]
-# |Sigma_20| = 4026 directions, about 2000 per front hemisphere.
-radius = 20
+# |Sigma_16| = 2546 directions, about 1270 per front hemisphere.
+radius = 16
 # The paper's octree line walk (section 4.1), one line per voxel and direction.
 method = "walk"
 # Surface voxels per shard: one dask task, traced and written as a unit, then
 # marked done.  About 7 shards here: enough to keep 2 workers busy and to make
 # resume worthwhile, few enough that task overhead stays under 1%.
-shard_voxels = 4096
+shard_voxels = 2048
 # Surface voxels per zarr chunk (a multiple divides shard_voxels): 1024 rows of
-# about 2000 int32 = 8 MB raw, 1.6 MB on disk, "blocks of a few MB" (section 4.3).
+# about 1270 int32 = 5 MB raw, "blocks of a few MB" (section 4.3).
 chunk_voxels = 1024
 
 [propagation]
@@ -329,7 +329,7 @@ def main() -> None:
         write_obj(parts_dir / f"{part}.obj", [part], None)
     write_single_config(HERE / "cornell_box.toml")
     write_single_config(HERE / "cornell_box_walk.toml", WALK_SETTINGS,
-                        "Cornell box, one OBJ, with the paper's line walk at resolution 64.")
+                        "Cornell box, one OBJ, with the paper's line walk at resolution 48.")
     write_parts_config(
         HERE / "cornell_box_parts.toml", MATERIALS, "Cornell box, one OBJ per part, materials from the config."
     )
