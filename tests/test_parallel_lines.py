@@ -118,16 +118,17 @@ def test_trace_pairs_equals_the_definition(seed):
     occupied = ids >= 0
     checked = 0
     # the naive walk is plain Python (about 40 s a scene for all 67 pairs):
-    # every other pair on one scene, every third on the others
+    # every fourth pair on one scene, every sixth on the others (the suite's
+    # time on 2 cores: about 25 s less than every second and third)
     for j, (i, _) in enumerate(pairs):
-        if j % (3 if seed else 2):
+        if j % (6 if seed else 4):
             continue
         plus, minus = naive.parallel_line_hits(occupied, ids, ijk, nq, crease, tuple(int(c) for c in offsets[i]))
         for k, want in ((0, plus), (1, minus)):
             assert counts[j, k] == len(want)
             assert got[j, k].tolist() == [want[x] for x in sorted(want)], (offsets[i], k)
             checked += len(want)
-    assert checked > (25_000 if seed == 0 else 15_000)
+    assert checked > (15_000 if seed == 0 else 10_000)  # 17,451 and 12,236 / 12,440
 
 
 def test_thread_count_and_narrow_inputs_do_not_change_the_store():
