@@ -45,6 +45,9 @@ ARRAYS = {
         _spec("visibility/line_counts", "int64", ("P", "2"), "1", "voxels of each pair with v . n > 0 and with v . n < 0"),
         _spec("visibility/line_heads", "int64", ("S", "K", "2"), "index",
               "per chunk of a shard row: the voxel of its first entry, and that voxel's entries in earlier chunks"),
+        _spec("visibility/back_weight", "float32", ("S", "N"), "sr/pi",
+              "per shard (one row for the walk), each voxel's sum of cos * A(v) over the lines that meet a surface from behind"),
+        _spec("visibility/buried", "int8", ("N",), "1", "1 for a voxel inside a solid: its lines that meet a surface from behind see black"),
         _spec("radiosity/B", "float32", ("N", "3"), "W/m^2", "RGB radiosity of each voxel"),
     )
 }

@@ -23,6 +23,7 @@ from pipeline.progress import Progress, say
 from pipeline.scene import load_scene
 from pipeline.stores import (
     JobDir,
+    create_back_weight,
     create_visibility,
     drop_other_visibility_markers,
     load_checkpoint,
@@ -34,19 +35,20 @@ from pipeline.stores import (
 from workers import jit
 from workers.grid import Grid, grid_for_bounds
 from workers.lines import NORMAL_SCALE, quantize_normals
-from workers.coverage import outline_coverage
+from workers.coverage import crease_normals, outline_coverage
 from workers.octree import build_octree, depth_for, morton_order
 from workers.accelerate import anderson_mix, extrapolate, ratio_bounds, remaining_error
 from workers.propagate import direction_weights, gauss_seidel_rows, jacobi_rows, weight_scales
 from workers.sphere import direction_solid_angles, discrete_sphere
+from workers.buried import back_weight_lines, back_weight_rows, buried_voxels
 from workers.visibility import front_counts, trace_rows
 from workers.voxelize import outline_edges, voxelize
 
 # Bump when the line walk or its own-surface rule changes: stores traced by
 # an older walk must not be reused.
-VISIBILITY_VERSION = "walk-4"
+VISIBILITY_VERSION = "walk-5"  # 5: visibility/back_weight
 # The same for the parallel-lines pass (workers/parallel_lines.py).
-PARALLEL_VERSION = "parallel-4"  # 4: voxel-major rows, visibility/line_heads
+PARALLEL_VERSION = "parallel-5"  # 4: voxel-major rows, visibility/line_heads; 5: back_weight
 # Parallel method, pairs_per_shard = 0: about this many entries per task
 # (64 MB of int32 before compression), so a task's output fits in memory
 # next to the scene while a shard still takes seconds, not minutes.
@@ -117,6 +119,8 @@ def voxelize_stage(config: JobConfig, job: JobDir, verbose=True) -> Voxels:
     )
     # a crease voxel (box edge or corner) averages faces more than 18 degrees apart
     crease = (spread < CREASE_COS).astype(np.int8)
+    normal = crease_voxel_normals(grid.to_grid(scene.triangles), scene.triangle_material, ijk, material, normal, crease,
+                                  grid.dims)
     tri_area = 0.5 * np.linalg.norm(np.cross(scene.triangles[:, 1] - scene.triangles[:, 0],
                                              scene.triangles[:, 2] - scene.triangles[:, 0]), axis=1)
     mesh_area = np.bincount(scene.triangle_material, weights=tri_area, minlength=len(scene.materials))
@@ -158,6 +162,27 @@ def voxelize_stage(config: JobConfig, job: JobDir, verbose=True) -> Voxels:
         ijk, normal, nq, crease, material, children, depth, grid, tuple(m.name for m in scene.materials),
         reflectance, exitance, weight,
     )
+
+
+def crease_voxel_normals(tri_grid, triangle_material, ijk, material, normal, crease, dims):
+    """``normal (N, 3) float32`` with each crease voxel's normal the mean of its surface in its cube.
+
+    The voxelizer weighs the faces meeting in a voxel by their pixel-centre
+    samples; on a crease voxel that can be far from the surface the cube
+    holds (``workers.coverage.crease_normals``).  Where the faces' normals
+    cancel (the two sides of a thin wall) the voxelizer's normal stays.
+    """
+    select = np.asarray(crease, bool)
+    if not select.any():
+        return normal
+    total, area = crease_normals(np.ascontiguousarray(tri_grid, np.float64), np.asarray(triangle_material, np.int64),
+                                 np.ascontiguousarray(ijk), np.asarray(material, np.int64), select,
+                                 np.asarray(dims, np.int64))
+    length = np.linalg.norm(total, axis=1)
+    use = select & (length > 0.01 * area) & (area > 0)
+    normal = np.array(normal, copy=True)
+    normal[use] = (total[use] / length[use, None]).astype(normal.dtype)
+    return normal
 
 
 def emitter_rims(tri_grid, triangle_material, exitance, ijk, material, normal, dims):
@@ -281,6 +306,9 @@ class Visibility:
     "parallel" (``visibility/lines``, one row per shard of direction pairs:
     ``pairs`` (P, 2) sphere indices, ``counts`` (P, 2) voxels on each side of
     each pair, ``pairs_per_shard``, ``heads`` (S, K, 2) where each chunk starts).
+    ``back_weight (N,)``: each voxel's weight of lines that meet a surface from
+    behind, summed over the shards, and ``buried (N,) bool`` the voxels where
+    it is more than half (``workers.buried``; also stored as ``visibility/buried``).
     """
 
     key: str
@@ -295,6 +323,15 @@ class Visibility:
     counts: np.ndarray | None = None
     pairs_per_shard: int = 0
     heads: np.ndarray | None = None
+    back_weight: np.ndarray | None = None
+    buried: np.ndarray | None = None
+
+
+def _buried(job, vox, offsets, solid, back):
+    # voxels inside a solid, from the back-hit weights and the raw weight sums
+    buried = buried_voxels(back, weight_scales(vox.nq, offsets, solid, False)[1]) if vox.n else np.zeros(0, bool)
+    write_array(job.open_store(), "visibility/buried", buried.astype(np.int8))
+    return buried
 
 
 def visibility_key(vox: Voxels, radius: float, method: str = "walk") -> str:
@@ -305,7 +342,8 @@ def visibility_key(vox: Voxels, radius: float, method: str = "walk") -> str:
 
 def _drop_visibility(group):
     # a new store of either method replaces whatever visibility arrays the job had
-    for name in ("visibility/hits", "visibility/lines", "visibility/line_counts", "visibility/line_heads", "visibility/pairs"):
+    for name in ("visibility/hits", "visibility/lines", "visibility/line_counts", "visibility/line_heads", "visibility/pairs",
+                 "visibility/back_weight", "visibility/buried"):
         if name in group:
             del group[name]
 
@@ -343,11 +381,18 @@ def visibility_stage(config: JobConfig, job: JobDir, vox: Voxels, client, verbos
             group, vox.n, width, spec.chunk_voxels, key,
             {"radius": spec.radius, "directions": int(len(offsets)), "version": VISIBILITY_VERSION},
         )
+        create_back_weight(group, 1, vox.n, spec.chunk_voxels, key)
     done = shards_done(job, key) if matches else set()
     todo = [s for s in shards if s[0] not in done]
+
+    def result(computed):
+        back = np.asarray(job.open_store()["visibility/back_weight"][0, : vox.n], np.float64)
+        return Visibility(key, width, offsets, solid, computed == 0, len(shards), computed, back_weight=back,
+                          buried=_buried(job, vox, offsets, solid, back))
+
     if not todo:
         say(f"visibility   reusing store {key}: geometry, voxelization and R unchanged ({len(shards)} shards)", verbose)
-        return Visibility(key, width, offsets, solid, True, len(shards), 0)
+        return result(0)
     if done:
         say(f"visibility   resuming: {len(done)}/{len(shards)} shards already done, {len(todo)} to trace", verbose)
     say(
@@ -373,7 +418,7 @@ def visibility_stage(config: JobConfig, job: JobDir, vox: Voxels, client, verbos
         n_done += 1
         bar.update(1)
         job.set_status(shards_done=n_done)
-    return Visibility(key, width, offsets, solid, False, len(shards), len(todo))
+    return result(len(todo))
 
 
 _TASK_INPUTS: dict = {}
@@ -396,6 +441,7 @@ def _task_inputs(store_path, key):
         np.asarray(group["voxels/normal_int"][...]),
         np.asarray(group["voxels/crease"][...]),
         np.asarray(group["directions/offset"][...]),
+        np.asarray(group["directions/solid_angle"][...], np.float64),
     )
     _TASK_INPUTS["entry"] = ((store_path, key), inputs)
     return inputs
@@ -413,13 +459,18 @@ def visibility_task(store_path, marker_dir, key, shard, start, stop, width, thre
 
     jit.set_threads(_worker_threads() if threads is None else threads)
     t0 = time.perf_counter()
-    children, depth, dims, ijk, nq, crease, offsets = _task_inputs(store_path, key)
+    children, depth, dims, ijk, nq, crease, offsets, solid = _task_inputs(store_path, key)
     hits = trace_rows(children, depth, dims, ijk, nq, crease, offsets, start, stop, width)
+    back = back_weight_rows(hits, start, nq, offsets, solid)
     arr = zarr.open_array(store_path, path="visibility/hits", mode="r+")
     if arr.attrs.get("key") != key:
         raise RuntimeError(f"{store_path}: visibility store was replaced while shard {shard} ran")
     arr[start:stop] = hits
+    back_arr = zarr.open_array(store_path, path="visibility/back_weight", mode="r+")
+    back_arr[0, start:stop] = back
     _fsync_chunks(store_path, arr, start, stop)
+    _fsync_files(_chunk_files(store_path, "back_weight", [(0, c) for c in range(start // back_arr.chunks[1],
+                                                                                 -(-stop // back_arr.chunks[1]))]))
     info = {"shard": shard, "rows": stop - start, "seconds": time.perf_counter() - t0}
     # the marker comes last: a shard without one is traced again by a resume
     atomic_write_json(Path(marker_dir) / f"shard-{shard:06d}.done", info)
@@ -470,6 +521,7 @@ def parallel_visibility_stage(config: JobConfig, job: JobDir, vox: Voxels, clien
             group, n_shards, width, pps, len(pairs), spec.chunk_entries, key,
             {"radius": spec.radius, "directions": int(len(offsets)), "version": PARALLEL_VERSION},
         )
+        create_back_weight(group, n_shards, vox.n, max(vox.n, 1), key)
     done = shards_done(job, key) if matches else set()
     todo = [s for s in range(n_shards) if s not in done]
 
@@ -477,8 +529,12 @@ def parallel_visibility_stage(config: JobConfig, job: JobDir, vox: Voxels, clien
         group = job.open_store()
         counts = np.asarray(group["visibility/line_counts"][...], np.int64)
         heads = np.asarray(group["visibility/line_heads"][...], np.int64)
+        back_arr = group["visibility/back_weight"]
+        back = np.zeros(vox.n)
+        for s in range(n_shards):  # one shard's row at a time: S x N floats would not fit at scale
+            back += back_arr[s, : vox.n]
         return Visibility(key, width, offsets, solid, computed == 0, n_shards, computed, "parallel", pairs, counts, pps,
-                          heads)
+                          heads, back, _buried(job, vox, offsets, solid, back))
 
     if not todo:
         say(f"visibility   reusing store {key}: geometry, voxelization and R unchanged ({n_shards} shards)", verbose)
@@ -519,7 +575,7 @@ def _lines_inputs(store_path, key):
 
     from workers.parallel_lines import axis_layouts, neighbour_lists
 
-    children, depth, dims, ijk, nq, crease, offsets = _task_inputs(store_path, key)
+    children, depth, dims, ijk, nq, crease, offsets, solid = _task_inputs(store_path, key)
     group = zarr.open_group(store_path, mode="r")
     pairs = np.asarray(group["visibility/pairs"][...])
     # The pass streams ijk and nq once per direction pair: int16 copies (grid
@@ -529,7 +585,7 @@ def _lines_inputs(store_path, key):
     ijk_c = ijk.astype(np.int16) if small else ijk
     nq_c = nq.astype(np.int16)
     inputs = (neighbour_lists(children, depth, dims, ijk, nq), dims, ijk_c, nq_c, crease, offsets, pairs,
-              axis_layouts(ijk, dims))
+              axis_layouts(ijk, dims), solid)
     _TASK_INPUTS["lines"] = ((store_path, key), inputs)
     return inputs
 
@@ -544,7 +600,7 @@ def lines_task(store_path, marker_dir, key, shard, p0, p1, threads=None):
 
     threads = jit.set_threads(_worker_threads() if threads is None else threads)
     t0 = time.perf_counter()
-    neighbours, dims, ijk, nq, crease, offsets, pairs, layout = _lines_inputs(store_path, key)
+    neighbours, dims, ijk, nq, crease, offsets, pairs, layout, solid = _lines_inputs(store_path, key)
     counts = pair_counts(nq, offsets, pairs, p0, p1)
     starts, total = stream_starts(counts)
     entries = trace_pairs(*neighbours, dims, ijk, nq, crease, offsets, pairs, p0, p1, *layout, starts, total, threads)
@@ -552,6 +608,7 @@ def lines_task(store_path, marker_dir, key, shard, p0, p1, threads=None):
     chunk = lines.chunks[1]
     rows, heads = voxel_major(entries, starts, nq, offsets, pairs, p0, p1, chunk, threads)
     del entries
+    back = back_weight_lines(rows, nq, offsets, pairs, p0, p1, solid)
     t1 = time.perf_counter()
     if lines.attrs.get("key") != key:
         raise RuntimeError(f"{store_path}: visibility store was replaced while shard {shard} ran")
@@ -560,11 +617,14 @@ def lines_task(store_path, marker_dir, key, shard, p0, p1, threads=None):
     count_arr[p0:p1] = counts
     head_arr = zarr.open_array(store_path, path="visibility/line_heads", mode="r+")
     head_arr[shard, : len(heads)] = heads
+    back_arr = zarr.open_array(store_path, path="visibility/back_weight", mode="r+")
+    back_arr[shard, : len(back)] = back
     root = Path(store_path) / "visibility"
     _fsync_files(
         [root / "lines" / "c" / str(shard) / str(k) for k in range(-(-total // chunk))]
         + [root / "line_counts" / "c" / str(p0 // count_arr.chunks[0]) / "0"]
         + [root / "line_heads" / "c" / str(shard) / "0" / "0"]
+        + _chunk_files(store_path, "back_weight", [(shard, 0)])
     )
     info = {"shard": shard, "pairs": p1 - p0, "entries": total, "seconds": time.perf_counter() - t0,
             "trace_seconds": t1 - t0}
@@ -599,6 +659,14 @@ def _fsync_files(paths):
             os.fsync(fd)
         finally:
             os.close(fd)
+
+
+def _chunk_files(store_path, name, chunks):
+    # the files of chunks (i, j) of the 2-d array visibility/<name> in a local store
+    from pathlib import Path
+
+    folder = Path(store_path) / "visibility" / name / "c"
+    return [folder / str(i) / str(j) for i, j in chunks]
 
 
 def _fsync_chunks(store_path, arr, start, stop):
@@ -651,6 +719,8 @@ def propagation_stage(config: JobConfig, job: JobDir, vox: Voxels, vis: Visibili
     solid = direction_solid_angles(vis.offsets, vis.solid_angle, p.direction_weights)
     scale, sums = weight_scales(vox.nq, vis.offsets, solid, p.normalize_weights)
     wdir = direction_weights(vis.offsets, solid)
+    # voxels inside a solid (a floor under a block): all their lines see the voxel itself
+    buried = vis.buried
     # contraction factor of one sweep: the bound on the remaining error uses it
     q = float(np.max(rho.max(axis=1) * (1.0 if p.normalize_weights else sums))) if n else 0.0
 
@@ -663,12 +733,12 @@ def propagation_stage(config: JobConfig, job: JobDir, vox: Voxels, vis: Visibili
     else:
         it0, b, delta_prev, history = 0, emit.copy(), None, []
     if vis.method == "parallel":
-        sweep, what = _lines_sweep(job, vox, vis, wdir, scale, emit, rho, background)
+        sweep, what = _lines_sweep(job, vox, vis, wdir, scale, emit, rho, background, buried)
     else:
-        sweep, what = _rows_sweep(job, vox, vis, p.method, wdir, scale, emit, rho, background)
+        sweep, what = _rows_sweep(job, vox, vis, p.method, wdir, scale, emit, rho, background, buried)
     accel = f", Anderson mixing of depth {p.anderson}" if p.anderson else (", extrapolating" if p.extrapolate else "")
     say(
-        f"propagate    {p.method}, {what} per sweep, contraction <= {q:.4f}, "
+        f"propagate    {p.method}, {what} per sweep, {int(buried.sum())} voxels inside solids, contraction <= {q:.4f}, "
         f"stop when the error bound < {p.tolerance:g}" + accel,
         verbose,
     )
@@ -824,7 +894,7 @@ def _prefetched(read, count):
             yield c, item
 
 
-def _rows_sweep(job, vox, vis, method, wdir, scale, emit, rho, background):
+def _rows_sweep(job, vox, vis, method, wdir, scale, emit, rho, background, buried):
     """One sweep over the walk's rows, chunk by chunk in write order: ``sweep(b) -> b``."""
     n = vox.n
     hits = job.open_store()["visibility/hits"]
@@ -838,9 +908,9 @@ def _rows_sweep(job, vox, vis, method, wdir, scale, emit, rho, background):
         b_new = b if method == "gauss-seidel" else np.empty_like(b)
         for c, rows in _prefetched(read, n_chunks):
             if method == "gauss-seidel":
-                gauss_seidel_rows(rows, c * chunk, vox.nq, vis.offsets, wdir, scale, emit, rho, background, b)
+                gauss_seidel_rows(rows, c * chunk, vox.nq, vis.offsets, wdir, scale, emit, rho, background, buried, b)
             else:
-                jacobi_rows(rows, c * chunk, vox.nq, vis.offsets, wdir, scale, emit, rho, background, b, b_new)
+                jacobi_rows(rows, c * chunk, vox.nq, vis.offsets, wdir, scale, emit, rho, background, buried, b, b_new)
         return b_new
 
     return sweep, f"{n_chunks} chunks of {chunk} rows"
@@ -873,7 +943,7 @@ def _blosc_for(arr):
     return Blosc()  # Blosc frames carry their own codec, level and shuffle
 
 
-def _lines_sweep(job, vox, vis, wdir, scale, emit, rho, background):
+def _lines_sweep(job, vox, vis, wdir, scale, emit, rho, background, buried):
     """One Jacobi sweep over the parallel store, chunk by chunk in write order: ``sweep(b) -> b_new``."""
     from workers.propagate import finish_jacobi, gather_chunk, pair_weights
 
@@ -917,7 +987,7 @@ def _lines_sweep(job, vox, vis, wdir, scale, emit, rho, background):
                 rows = np.asarray(lines[s, k * chunk : k * chunk + n_k])
             vv, ww = weights[s]
             head = vis.heads[s, k]
-            gather_chunk(rows, n_k, int(head[0]), int(head[1]), vv, ww, nq, b, background, acc[t], wbufs[t])
+            gather_chunk(rows, n_k, int(head[0]), int(head[1]), vv, ww, nq, b, background, buried, acc[t], wbufs[t])
 
     def sweep(b):
         acc[...] = 0.0

@@ -198,6 +198,22 @@ def create_visibility(group, rows, width, chunk_voxels, key, attrs):
     )
 
 
+def create_back_weight(group, rows, n, chunk_voxels, key):
+    """Create ``visibility/back_weight`` (rows, N) float32: per shard of the parallel store
+    (``rows`` shards, one chunk each), or one row for the walk in chunks of ``chunk_voxels``
+    (the walk's shards are voxel ranges, aligned with the chunks of ``visibility/hits``).
+    See ``workers.buried``.
+    """
+    from pipeline.schema import small_codec
+
+    spec = ARRAYS["visibility/back_weight"]
+    return group.create_array(
+        spec.name, shape=(rows, max(n, 1)), dtype=spec.dtype, chunks=(1, min(chunk_voxels, max(n, 1))),
+        compressors=small_codec(), fill_value=0.0, overwrite=True,
+        attributes={"dims": list(spec.dims), "units": spec.units, "doc": spec.doc, "key": key},
+    )
+
+
 def create_lines(group, shards, width, pairs_per_shard, n_pairs, chunk_entries, key, attrs):
     """Create the parallel store: ``visibility/lines`` (S, E) int32, ``visibility/line_counts`` (P, 2)
     and ``visibility/line_heads`` (S, K, 2).

@@ -128,11 +128,13 @@ def first_hit(occupied, ids, ijk, nq, crease, x, v):
         return y
 
 
-def propagate_dense(hits_rows, dirs_rows, normals, emit, rho, background, sweeps, normalize=True, gauss_seidel=False):
+def propagate_dense(hits_rows, dirs_rows, normals, emit, rho, background, sweeps, normalize=True, gauss_seidel=False,
+                    buried=None):
     """Radiosity iteration straight from equation (3), in float64 Python loops over rows.
 
     hits_rows[x] : hit ids of x's front directions (-1: background),
     dirs_rows[x] : the matching (offset v, A(v)) pairs, normals : (N, 3).
+    buried[x] : x lies inside a solid: every line of x sees x itself.
     """
     n = len(hits_rows)
     b = np.array(emit, np.float64).copy()
@@ -147,6 +149,8 @@ def propagate_dense(hits_rows, dirs_rows, normals, emit, rho, background, sweeps
                 v = np.asarray(v, np.float64)
                 w = float(nx @ v / np.linalg.norm(v)) * a
                 wsum += w
+                if buried is not None and buried[x]:
+                    y = x
                 acc += w * (src[y] if y >= 0 else np.asarray(background))
             if normalize:
                 acc /= wsum

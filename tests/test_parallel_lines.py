@@ -21,6 +21,7 @@ from workers.parallel_lines import (
     trace_pairs,
     voxel_major,
 )
+from workers.buried import back_weight_lines, back_weight_rows
 from workers.propagate import direction_weights, finish_jacobi, gather_chunk, jacobi_rows, pair_weights, weight_scales
 from workers.sphere import discrete_sphere
 from workers.visibility import front_counts
@@ -218,8 +219,11 @@ def test_chunk_gather_equals_the_row_sweep():
     background = np.array([0.3, 0.2, 0.1])
     scale, _ = weight_scales(nq, offsets, solid, True)
     wdir = direction_weights(offsets, solid)
+    buried = rng.random(n) < 0.3  # some rows see only themselves (workers.buried)
+    back_rows = back_weight_rows(rows, 0, nq, offsets, solid)
     want = np.empty_like(b)
-    jacobi_rows(rows, 0, nq, offsets, wdir, scale, emit, rho, background, b, want)
+    jacobi_rows(rows, 0, nq, offsets, wdir, scale, emit, rho, background, buried, b, want)
+    backs = []
     for chunk in (37, 1 << 20):
         # two shards of pairs, as the stage stores them, each gathered chunk by chunk
         acc = np.zeros((2, n, 3))
@@ -229,13 +233,25 @@ def test_chunk_gather_equals_the_row_sweep():
             st, total = stream_starts(c)
             streams = entries[starts[p0] : starts[p0] + total]
             stored, heads = voxel_major(streams, st, nq, offsets, pairs, p0, p1, chunk, 2)
+            backs.append(back_weight_lines(stored, nq, offsets, pairs, p0, p1, solid))
             vv, ww = pair_weights(pairs, p0, p1, offsets, wdir)
             for k in range(len(heads)):
                 part = stored[k * chunk : (k + 1) * chunk]
-                gather_chunk(part, len(part), heads[k, 0], heads[k, 1], vv, ww, nq, b, background, acc[t], np.empty(len(vv)))
+                gather_chunk(part, len(part), heads[k, 0], heads[k, 1], vv, ww, nq, b, background, buried, acc[t],
+                             np.empty(len(vv)))
         got_b = np.empty_like(b)
         finish_jacobi(acc, emit, rho, scale, got_b)
         assert np.allclose(got_b, want, rtol=1e-12, atol=1e-12), chunk
+    # the back-hit weight (workers.buried) of the two layouts, against numpy
+    # over every (x, v): cos * A(v) where I(x, v) has v . n_y > 0
+    back = backs[-2] + backs[-1]  # the two shards of the last chunk size
+    y = np.take_along_axis(rows, np.clip(col, 0, None), axis=1)  # (N, D) I(x, v) where v is a front direction
+    nqf = nq.astype(np.float64)
+    cos = dots / (np.linalg.norm(nqf, axis=1)[:, None] * np.linalg.norm(offsets.astype(np.float64), axis=1)[None, :])
+    meets_back = (dots > 0) & (y >= 0) & (np.einsum("dk,ndk->nd", offsets.astype(np.float64), nqf[np.clip(y, 0, None)]) > 0)
+    expect = (np.where(meets_back, cos, 0.0) * solid[None, :]).sum(axis=1)
+    assert meets_back.any() and np.allclose(back, expect, rtol=1e-12, atol=1e-15)
+    assert np.allclose(back_rows, expect, rtol=1e-12, atol=1e-15)
 
 
 def test_voxel_major_is_each_voxels_row_in_pair_order():

@@ -74,11 +74,12 @@ def cornell_walk_comparison(tmp_path_factory):
     return _cornell_against_stored(tmp_path_factory, CONFIG_WALK, STORED_WALK)
 
 
-# Measured at the default settings (resolution 160, R = 20, parallel lines): worst surface mean
-# -2.24% (the floor), per-voxel relative RMSE 16.2% (9.4% on flat faces; the edge
-# and corner voxels, whose normal blends faces that their cube holds in other proportions, and
-# the weak G/B channels of the coloured walls make the rest).  The per-voxel target is not met
-# yet: strict xfail, so the day it is met the test fails and must lose the mark.
+# Measured at the default settings (resolution 160, R = 20, parallel lines), 2026-12-17: worst
+# surface mean -2.49% (the floor), per-voxel relative RMSE 11.3% (10.3% on flat faces; the
+# edge and corner voxels, one hemisphere for two faces lit very differently, 46%).  It was
+# 16.2% before buried voxels (workers/buried.py: 12.9%) and crease normals by clipped area.
+# The per-voxel target is not met yet: strict xfail, so the day it is met the test fails and
+# must lose the mark.
 TARGET_NOT_MET = pytest.mark.xfail(strict=True, reason="issue 3's per-voxel target not met at the default settings")
 
 
@@ -89,19 +90,19 @@ def _worst(report):
 @pytest.mark.slow
 def test_cornell_accuracy_does_not_regress(cornell_comparison):
     report = cornell_comparison
-    assert _worst(report) < 0.03, R.format_report(report)  # measured 2.24%
-    assert report["voxel_rel_rmse"] < 0.18, R.format_report(report)  # measured 16.2%
+    assert _worst(report) < 0.03, R.format_report(report)  # measured 2.49%
+    assert report["voxel_rel_rmse"] < 0.125, R.format_report(report)  # measured 11.3%
     light = next(s for s in report["surfaces"] if s["surface"] == "light")
     assert all(abs(e) < 0.01 for e in light["rel_error"])
 
 
 @pytest.mark.slow
 def test_cornell_walk_accuracy_does_not_regress(cornell_walk_comparison):
-    # the paper's line walk at resolution 48, R 16: measured worst surface -8.08% (the floor:
-    # the blocks' shadows come out too wide), per-voxel RMSE 35.6%
+    # the paper's line walk at resolution 48, R 16: measured worst surface -8.66% (the floor:
+    # the blocks' shadows come out too wide), per-voxel RMSE 28.9% (35.6% before crease normals)
     report = cornell_walk_comparison
     assert _worst(report) < 0.09, R.format_report(report)
-    assert report["voxel_rel_rmse"] < 0.39, R.format_report(report)
+    assert report["voxel_rel_rmse"] < 0.32, R.format_report(report)
     light = next(s for s in report["surfaces"] if s["surface"] == "light")
     assert all(abs(e) < 0.01 for e in light["rel_error"])
 

@@ -203,20 +203,63 @@ def test_touching_boxes_in_a_closed_room(tmp_path, visibility):
     hits = visibility_rows(g)
     b_ = g["radiosity/B"][...].astype(np.float64)
     pos = g["voxels/position"][...]
-    # the floor under a box shares its voxels with the box's bottom face (opposite normals):
-    # hidden inside the box, they see its inside; every visible voxel must be exact
+    h = float(g.attrs["voxel_size"])
+    # hidden surfaces: the floor under a box (it shares its voxels with the box's bottom
+    # face, opposite normals) and the faces where the boxes touch, at x = 0.9
     under = (pos[:, 1] < 0.05) & (
         ((pos[:, 0] > 0.3) & (pos[:, 0] < 0.9) & (pos[:, 2] > 0.3) & (pos[:, 2] < 0.9))
         | ((pos[:, 0] > 0.9) & (pos[:, 0] < 1.4) & (pos[:, 2] > 0.4) & (pos[:, 2] < 0.8))
     )
+    seam = (np.abs(pos[:, 0] - 0.9) < h) & (pos[:, 1] < 0.3) & (pos[:, 2] > 0.4 - h) & (pos[:, 2] < 0.8 + h)
+    hidden = under | seam
+    buried = g["visibility/buried"][...].astype(bool)
+    # workers.buried: only hidden voxels are buried, and nearly all of them (measured
+    # 223 and 222 of 238, walk and parallel)
+    assert not (buried & ~hidden).any()
+    assert buried.sum() > 0.9 * hidden.sum()
     assert (hits == -1).sum() < 5e-4 * (hits >= -1).sum()  # measured 1.5e-4 (walk and parallel)
-    # The lines that escape start on hidden voxels under box b (floor and box bottom cancel,
-    # the tie goes to -y); the visible voxels that see those lose a little.  rho = 0.9
-    # amplifies 10x.  Measured, walk: median 2e-5, worst 0.56% next to a contact seam;
-    # parallel lines (which see more of the hidden seam voxels): median 1.3e-4, worst 2.3%.
-    worst, median = (1e-2, 1e-4) if visibility == "walk" else (3e-2, 3e-4)
-    assert np.abs(b_[~under] / 10.0 - 1).max() < worst
-    assert np.median(np.abs(b_[~under] / 10.0 - 1)) < median
+    # A buried voxel's lines all see itself, so in a furnace it stays at E / (1 - rho) and
+    # the lines that slip into the hidden voxels lose nothing.  rho = 0.9 amplifies 10x.
+    # Measured: walk exact (worst 0 in float32; 0.56% before buried voxels); parallel
+    # lines (which see more of the hidden seam voxels): worst 2.0%, median 1.8e-4
+    # (2.3% and 1.3e-4 before).
+    worst, median = (1e-5, 1e-6) if visibility == "walk" else (3e-2, 3e-4)
+    assert np.abs(b_[~hidden] / 10.0 - 1).max() < worst
+    assert np.median(np.abs(b_[~hidden] / 10.0 - 1)) < median
+
+
+@pytest.mark.parametrize("visibility", ["walk", "parallel"])
+def test_floor_under_a_block_is_buried_and_dark(tmp_path, visibility):
+    # A floor that runs on under a block (the Cornell box's does): its voxels there lie inside
+    # a solid and every line from them meets the block from behind.  They must not take the
+    # block's lit top (workers.buried): no light reaches them, while the lit floor around
+    # the block is not touched by the rule.
+    room = box_mesh(tmp_path / "room.obj", (0, 0, 0), (2, 1.5, 2))
+    block = box_mesh(tmp_path / "block.obj", (0.6, 0, 0.6), (1.4, 0.6, 1.4), inward=False)
+    light = quad_mesh(tmp_path / "light.obj", [(0.7, 1.45, 0.7), (1.3, 1.45, 0.7), (1.3, 1.45, 1.3), (0.7, 1.45, 1.3)])
+    mats = {"wall": {"reflectance": [0.7, 0.7, 0.7], "exitance": [0.0, 0.0, 0.0]},
+            "lamp": {"reflectance": [0.0, 0.0, 0.0], "exitance": [10.0, 10.0, 10.0]}}
+    objects = [{"mesh": room, "material": "wall"}, {"mesh": block, "material": "wall"},
+               {"mesh": light, "material": "lamp"}]
+    _, g, _ = job(tmp_path, objects, mats, resolution=32, radius=8, visibility=visibility)
+    b_ = g["radiosity/B"][...].astype(np.float64).sum(axis=1)
+    pos = g["voxels/position"][...]
+    nrm = g["voxels/normal"][...]
+    h = float(g.attrs["voxel_size"])
+    buried = g["visibility/buried"][...].astype(bool)
+    floor = (pos[:, 1] < h) & (nrm[:, 1] > 0.9)
+    inside = (np.abs(pos[:, 0] - 1.0) < 0.4 - h) & (np.abs(pos[:, 2] - 1.0) < 0.4 - h)
+    outside = (np.abs(pos[:, 0] - 1.0) > 0.4 + h) | (np.abs(pos[:, 2] - 1.0) > 0.4 + h)
+    deep = floor & inside
+    assert deep.sum() > 100 and buried[deep].all()
+    # no buried voxel outside the block's footprint (one voxel of slack at its rim)
+    assert not (buried & outside).any()
+    # no light inside a solid: exactly black (the block's top is lit: taken at face value,
+    # the lines from under the block would hand its B to the floor there)
+    top = (np.abs(pos[:, 1] - 0.6) < h) & (nrm[:, 1] > 0.9) & inside
+    assert b_[top].min() > 1.0
+    assert b_[deep].max() == 0.0
+    assert b_[floor & outside].min() > 0.05
 
 
 @pytest.mark.xfail(strict=True, reason="one voxel holds one surface element: the two sides of a wall thinner "

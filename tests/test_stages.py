@@ -100,3 +100,61 @@ def test_shards_cover_every_voxel_once():
     assert [r[0] for r in ranges] == [0, 1, 2]
     assert ranges[0][1] == 0 and ranges[-1][2] == 10_001
     assert all(a[2] == b[1] for a, b in zip(ranges, ranges[1:]))
+
+
+def test_crease_normals_are_the_mean_normal_of_the_surface_in_the_cube():
+    # every voxel of a small grid against the clipped areas summed triangle by triangle
+    from workers.coverage import clipped_area, crease_normals
+
+    rng = np.random.default_rng(1)
+    dims = np.array([9, 8, 7])
+    tri = rng.random((12, 3, 3)) * (dims - 1) + 0.5
+    tmat = rng.integers(0, 2, len(tri))
+    ijk = np.stack(np.meshgrid(*[np.arange(d) for d in dims], indexing="ij"), -1).reshape(-1, 3).astype(np.int32)
+    mat = rng.integers(0, 2, len(ijk))
+    select = rng.random(len(ijk)) < 0.7
+    total, area = crease_normals(tri, tmat, ijk, mat, select, dims)
+    fn = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    fn /= np.linalg.norm(fn, axis=1, keepdims=True)
+    want_a = np.zeros(len(ijk))
+    want_n = np.zeros((len(ijk), 3))
+    for v in np.flatnonzero(select):
+        for t in np.flatnonzero(tmat == mat[v]):
+            a = clipped_area(np.ascontiguousarray(tri[t]), *ijk[v])
+            want_a[v] += a
+            want_n[v] += a * fn[t]
+    assert want_a.sum() > 20  # the triangles cross many selected cubes
+    assert np.allclose(area, want_a, atol=1e-12) and np.allclose(total, want_n, atol=1e-12)
+
+
+def test_block_edge_voxels_point_the_way_their_surface_does():
+    # A block whose top sits 0.1 voxel into a layer: the voxels of that layer along its
+    # side hold 0.1 voxel^2 of side per voxel^2 of top at most.  Their normals follow the
+    # areas in the cube (pipeline.stages.crease_voxel_normals), not the voxelizer's count
+    # of samples, which gave the top and the side equal say.
+    from pipeline.stages import CREASE_COS, crease_voxel_normals
+
+    grid = grid_for_bounds(np.zeros(3), np.array([1.0, 1.0, 1.0]), 20)
+    # (no face on a grid plane, where the cubes on both sides would claim it)
+    lo = np.array([0.2 + 0.37 * grid.h, 0.1 + 0.6 * grid.h, 0.3 + 0.21 * grid.h])
+    hi = np.array([0.7 + 0.43 * grid.h, 0.5 + 0.1 * grid.h, 0.8 + 0.29 * grid.h])
+    box = trimesh.creation.box(bounds=[lo, hi])
+    tris = grid.to_grid(box.triangles)
+    fn = np.asarray(box.face_normals)
+    cn = np.repeat(fn[:, None, :], 3, axis=1)
+    ijk, normal, material, centred, spread, covered, share = voxelize(
+        tris, cn, np.zeros(len(tris), np.int32), np.zeros(1, np.int32), np.array(grid.dims), with_centred=True)
+    crease = (spread < CREASE_COS).astype(np.int8)
+    fixed = crease_voxel_normals(tris, np.zeros(len(tris), np.int64), ijk, material, normal, crease, grid.dims)
+    assert crease.sum() > 20
+    from workers.coverage import clipped_area
+
+    worst_before = worst_after = 1.0
+    for v in np.flatnonzero(crease):
+        mean = sum(clipped_area(np.ascontiguousarray(t), *ijk[v]) * n for t, n in zip(tris, fn))
+        mean = mean / np.linalg.norm(mean)
+        worst_before = min(worst_before, float(normal[v] @ mean))
+        worst_after = min(worst_after, float(fixed[v] @ mean))
+    assert worst_after > 1 - 1e-6
+    assert worst_before < 0.9  # the voxelizer's normal was more than 25 degrees off somewhere
+    assert np.array_equal(fixed[crease == 0], normal[crease == 0])

@@ -185,3 +185,116 @@ def outline_coverage(tri, outline, ijk, normal, own, free, dims):
                     if v >= 0 and rim[v]:
                         area[v] += clipped_area(tri[t], i0, i1, i2)
     return rim, claimed, area
+
+
+@kernel
+def crease_normals(tri, triangle_material, ijk, material, select, dims):
+    """Area-weighted mean face normal of each selected voxel's own surface inside its cube.
+
+    The voxelizer blends the faces that meet in a voxel in the proportion of
+    their pixel-centre samples (or of their edge samples, when no pixel
+    centre falls in the voxel).  At a block's edge that is not the proportion
+    of surface the cube holds: a voxel on the top edge whose cube holds 0.006
+    voxel^2 of the top and 0.193 of the side got a normal halfway up and the
+    top's light (B 2.19 against Mitsuba's 0.43 for that patch).  Here each
+    selected voxel's normal is the sum of ``area(t inside cube) * n_t`` over the
+    triangles t of its material, normalised: the mean normal of exactly the
+    surface the voxel stands for.
+
+    One normal is still one hemisphere for two faces.  Where one face is lit
+    and the other faces away from the light, the mean normal sees less of it
+    than the mean of the two faces does (``max(0, mean n . l) <= mean max(0,
+    n . l)``): on the default Cornell job the crease voxels' B is now 15% low
+    in sum against Mitsuba's patch means, where the voxelizer's normals had
+    large errors of both signs that mostly cancelled (2% low in sum; RMSE of
+    the edge and corner voxels 72%, against 52% now).  Several rows per
+    crease voxel, one per face, would remove that.
+
+    Parameters
+    ----------
+    tri : (T, 3, 3) float64 triangles, grid coordinates
+    triangle_material : (T,) int; ijk : (N, 3) int32; material : (N,) int
+    select : (N,) bool, the voxels to compute (crease voxels)
+    dims : (3,) int64 grid shape
+
+    Returns
+    -------
+    normal_sum : (N, 3) float64, voxel^2 (zero where not selected)
+    area : (N,) float64, voxel^2 of the voxel's material inside its cube
+
+    Cost: for each triangle, the columns of its dominant projection and the
+    one to three voxels the plane crosses in each, one binary search each:
+    about three lookups per voxel of surface.
+    """
+    n = ijk.shape[0]
+    s1 = dims[1] * dims[2]
+    s2 = dims[2]
+    count = 0
+    for v in range(n):
+        if select[v]:
+            count += 1
+    key = np.empty(count, np.int64)
+    ids = np.empty(count, np.int64)
+    c = 0
+    for v in range(n):
+        if select[v]:
+            key[c] = ijk[v, 0] * s1 + ijk[v, 1] * s2 + ijk[v, 2]
+            ids[c] = v
+            c += 1
+    order = np.argsort(key)
+    sorted_keys = key[order]
+    sorted_ids = ids[order]
+    normal_sum = np.zeros((n, 3))
+    area = np.zeros(n)
+    if count == 0:
+        return normal_sum, area
+    stride = np.array([s1, s2, np.int64(1)])
+    for t in range(tri.shape[0]):
+        p = tri[t]
+        f = np.array([
+            (p[1, 1] - p[0, 1]) * (p[2, 2] - p[0, 2]) - (p[1, 2] - p[0, 2]) * (p[2, 1] - p[0, 1]),
+            (p[1, 2] - p[0, 2]) * (p[2, 0] - p[0, 0]) - (p[1, 0] - p[0, 0]) * (p[2, 2] - p[0, 2]),
+            (p[1, 0] - p[0, 0]) * (p[2, 1] - p[0, 1]) - (p[1, 1] - p[0, 1]) * (p[2, 0] - p[0, 0]),
+        ])
+        fl = np.sqrt(f[0] * f[0] + f[1] * f[1] + f[2] * f[2])
+        if fl < 1e-12:
+            continue  # degenerate: no area
+        d = 0
+        for a in range(1, 3):
+            if abs(f[a]) > abs(f[d]):
+                d = a
+        ua = (d + 1) % 3
+        wa = (d + 2) % 3
+        lo = np.empty(3, np.int64)
+        hi = np.empty(3, np.int64)
+        for a in range(3):
+            lo[a] = max(np.int64(np.floor(min(p[0, a], p[1, a], p[2, a]))), 0)
+            hi[a] = min(np.int64(np.floor(max(p[0, a], p[1, a], p[2, a]))), dims[a] - 1)
+        dmin = min(p[0, d], p[1, d], p[2, d])
+        dmax = max(p[0, d], p[1, d], p[2, d])
+        for u in range(lo[ua], hi[ua] + 1):
+            for w in range(lo[wa], hi[wa] + 1):
+                # the plane's height over the column's four corners, within the triangle's extent
+                h_lo = np.inf
+                h_hi = -np.inf
+                for cu in range(2):
+                    for cw in range(2):
+                        h = p[0, d] - (f[ua] * (u + cu - p[0, ua]) + f[wa] * (w + cw - p[0, wa])) / f[d]
+                        h_lo = min(h_lo, h)
+                        h_hi = max(h_hi, h)
+                k_lo = max(np.int64(np.floor(max(h_lo, dmin))), lo[d])
+                k_hi = min(np.int64(np.floor(min(h_hi, dmax))), hi[d])
+                for k in range(k_lo, k_hi + 1):
+                    v = _find(sorted_keys, sorted_ids, k * stride[d] + u * stride[ua] + w * stride[wa])
+                    if v < 0 or material[v] != triangle_material[t]:
+                        continue
+                    cell = np.empty(3, np.int64)
+                    cell[d] = k
+                    cell[ua] = u
+                    cell[wa] = w
+                    a_in = clipped_area(p, cell[0], cell[1], cell[2])
+                    if a_in > 0.0:
+                        area[v] += a_in
+                        for a in range(3):
+                            normal_sum[v, a] += a_in * f[a] / fl
+    return normal_sum, area

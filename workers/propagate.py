@@ -58,12 +58,20 @@ def _add_hit(a0, a1, a2, w, y, b, background):
 
 
 @kernel(inline="always")
-def _gather(hits, r, x, nq, offsets, wdir, b, background):
+def _gather(hits, r, x, nq, offsets, wdir, b, background, buried):
     # sum_j w_j(x) B(I(x, v_j)), without the per-voxel factor
     a0 = 0.0
     a1 = 0.0
     a2 = 0.0
     col = 0
+    if buried[x]:
+        # inside a solid: every line sees x itself (workers.buried)
+        total = 0.0
+        for d in range(offsets.shape[0]):
+            dot = offsets[d, 0] * nq[x, 0] + offsets[d, 1] * nq[x, 1] + offsets[d, 2] * nq[x, 2]
+            if dot > 0:
+                total += dot * wdir[d]
+        return total * b[x, 0], total * b[x, 1], total * b[x, 2]
     for d in range(offsets.shape[0]):
         dot = offsets[d, 0] * nq[x, 0] + offsets[d, 1] * nq[x, 1] + offsets[d, 2] * nq[x, 2]
         if dot <= 0:
@@ -75,15 +83,15 @@ def _gather(hits, r, x, nq, offsets, wdir, b, background):
 
 
 @kernel(inline="always")
-def _update(hits, r, x, nq, offsets, wdir, scale, emit, rho, b, background):
+def _update(hits, r, x, nq, offsets, wdir, scale, emit, rho, b, background, buried):
     # the right-hand side of equation (3) for voxel x, row r of the chunk
-    a0, a1, a2 = _gather(hits, r, x, nq, offsets, wdir, b, background)
+    a0, a1, a2 = _gather(hits, r, x, nq, offsets, wdir, b, background, buried)
     s = scale[x]
     return emit[x, 0] + rho[x, 0] * s * a0, emit[x, 1] + rho[x, 1] * s * a1, emit[x, 2] + rho[x, 2] * s * a2
 
 
 @kernel(parallel=True)
-def jacobi_rows(hits, row0, nq, offsets, wdir, scale, emit, rho, background, b_old, b_new):
+def jacobi_rows(hits, row0, nq, offsets, wdir, scale, emit, rho, background, buried, b_old, b_new):
     """Jacobi sweep of rows ``row0 .. row0 + len(hits)``: reads ``b_old``, writes ``b_new``.
 
     Parameters
@@ -95,6 +103,8 @@ def jacobi_rows(hits, row0, nq, offsets, wdir, scale, emit, rho, background, b_o
     scale : (N,) float64 from :func:`weight_scales`
     emit, rho : (N, 3) float64 exitance (W/m^2) and reflectance per voxel
     background : (3,) float64 exitance seen by lines leaving the grid
+    buried : (N,) bool, voxels inside a solid (``workers.buried``): all
+        their lines see the voxel itself
     b_old, b_new : (N, 3) float64 radiosity, W/m^2
 
     Returns
@@ -105,7 +115,7 @@ def jacobi_rows(hits, row0, nq, offsets, wdir, scale, emit, rho, background, b_o
     change = np.zeros(rows, np.float64)
     for r in prange(rows):
         x = row0 + r
-        n0, n1, n2 = _update(hits, r, x, nq, offsets, wdir, scale, emit, rho, b_old, background)
+        n0, n1, n2 = _update(hits, r, x, nq, offsets, wdir, scale, emit, rho, b_old, background, buried)
         change[r] = max(abs(n0 - b_old[x, 0]), abs(n1 - b_old[x, 1]), abs(n2 - b_old[x, 2]))
         b_new[x, 0] = n0
         b_new[x, 1] = n1
@@ -114,7 +124,7 @@ def jacobi_rows(hits, row0, nq, offsets, wdir, scale, emit, rho, background, b_o
 
 
 @kernel
-def gauss_seidel_rows(hits, row0, nq, offsets, wdir, scale, emit, rho, background, b):
+def gauss_seidel_rows(hits, row0, nq, offsets, wdir, scale, emit, rho, background, buried, b):
     """In-place Gauss-Seidel sweep of the rows, in row order (section 4.2).
 
     Same parameters as :func:`jacobi_rows` with one array ``b`` updated in
@@ -124,7 +134,7 @@ def gauss_seidel_rows(hits, row0, nq, offsets, wdir, scale, emit, rho, backgroun
     worst = 0.0
     for r in range(hits.shape[0]):
         x = row0 + r
-        n0, n1, n2 = _update(hits, r, x, nq, offsets, wdir, scale, emit, rho, b, background)
+        n0, n1, n2 = _update(hits, r, x, nq, offsets, wdir, scale, emit, rho, b, background, buried)
         worst = max(worst, abs(n0 - b[x, 0]), abs(n1 - b[x, 1]), abs(n2 - b[x, 2]))
         b[x, 0] = n0
         b[x, 1] = n1
@@ -148,7 +158,7 @@ def pair_weights(pairs, p0, p1, offsets, wdir):
 
 
 @kernel
-def gather_chunk(rows, count, x0, skip, vv, ww, nq, b, background, acc, wbuf):
+def gather_chunk(rows, count, x0, skip, vv, ww, nq, b, background, buried, acc, wbuf):
     """Add one decoded chunk of a parallel-lines shard to the gather ``acc``.
 
     The chunk holds ``count`` entries of the shard's voxel-major rows
@@ -168,8 +178,11 @@ def gather_chunk(rows, count, x0, skip, vv, ww, nq, b, background, acc, wbuf):
     rows : (>= count,) int32 hit ids, count : int, x0 : int, skip : int
     vv : (P, 3) int64, ww : (P, 2) float64, from :func:`pair_weights`
     nq : (N, 3) int, b : (N, 3) float64 radiosity read by this sweep
-    background : (3,) float64, acc : (N, 3) float64, accumulated in place
-    wbuf : (>= P,) float64 scratch
+    background : (3,) float64
+    buried : (N,) bool, voxels inside a solid: all their lines see the
+        voxel itself (``workers.buried``)
+    acc : (N, 3) float64, accumulated in place
+    wbuf : (>= P,) float64 scratch (a row's weights)
     """
     m = vv.shape[0]
     k = 0
@@ -202,8 +215,18 @@ def gather_chunk(rows, count, x0, skip, vv, ww, nq, b, background, acc, wbuf):
         a0 = 0.0
         a1 = 0.0
         a2 = 0.0
-        for j in range(j0, j1):
-            a0, a1, a2 = _add_hit(a0, a1, a2, wbuf[j], rows[k + j - j0], b, background)
+        if buried[x]:
+            # inside a solid: every line sees x itself (workers.buried), so
+            # the row's entries are not even read
+            total = 0.0
+            for j in range(j0, j1):
+                total += wbuf[j]
+            a0 = total * b[x, 0]
+            a1 = total * b[x, 1]
+            a2 = total * b[x, 2]
+        else:
+            for j in range(j0, j1):
+                a0, a1, a2 = _add_hit(a0, a1, a2, wbuf[j], rows[k + j - j0], b, background)
         k += j1 - j0
         acc[x, 0] += a0
         acc[x, 1] += a1

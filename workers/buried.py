@@ -1,0 +1,196 @@
+"""Voxels that lie inside a solid: what their lines see is the solid's inside.
+
+A surface that runs under an object standing on it (the Cornell floor under
+its blocks, a floor under a sofa) is voxelized all the same: its voxels under
+the object are surface voxels whose centre lies inside a closed solid.  Every
+line from such a voxel travels through the solid and first meets one of the
+solid's own voxels *from behind* (``v . n_y > 0``: the line moves the way y
+faces, so it arrives at y's back).  Taken at face value, ``B(I(x, v))`` then
+hands the buried voxel the radiosity of the block's sunlit top, and the
+voxels along the block's foot, half under it, come out several times too
+bright (at the default Cornell job: 0.139 against Mitsuba's 0.020 on the
+visible part of such a voxel; those few voxels made 80% of the edge voxels'
+squared error).
+
+What such a voxel stands for is the visible part of the surface in its cube
+(at the block's foot, a strip of floor in the block's contact shadow; deeper
+under it, nothing anyone sees), and its lines, which start inside the solid,
+do not see what that part sees.  So a buried voxel sees only the inside of
+the solid around it, taken to be as bright as the voxel itself: all its
+lines see the voxel,
+
+    B(x) = E(x) + rho(x) s(x) W(x) B(x),   B(x) = E(x) / (1 - rho(x) s(x) W(x)),
+
+with ``W(x)`` the sum of its weights (``s W = 1`` with normalised weights).
+
+* A buried voxel that does not emit is black: no light inside a solid.
+* In a closed furnace (uniform E and rho) it stays exactly ``E / (1 - rho)``,
+  as every visible voxel does, so the lines that slip into hidden voxels lose
+  nothing.  Black back hits would not keep this: the furnace with touching
+  boxes in the tests lost up to 86% on its hidden voxels and 5.7% on the
+  visible ones that see them.
+* The gather skips a buried voxel's row (it only sums the row's weights),
+  so the rule costs nothing per entry.  Two alternatives were measured and
+  dropped: testing each entry of a buried row for a back hit (``nq[y]`` read
+  at random; only back hits see the voxel itself, the lines that escape at
+  a block's foot keep theirs) made a sweep of the living room at 1/8 about
+  20% slower, and marking back hits in the store made it 28% larger (12 to
+  17% of the living room's entries are back hits) and the gather slower on
+  the marks' branch.  On the default Cornell job the escaping lines were
+  worth 0.3 points of per-voxel RMSE (11.67% here against 11.34%).
+
+A back hit is not always a buried voxel's: at a concave corner or a crease
+a line from a voxel in the open can meet a neighbour's back through the
+staircase of two voxel layers, and there the neighbour's B is the best guess
+at hand (changing every back hit took 0.4 to 0.6% off every Cornell surface).
+So the rule is per voxel: a voxel whose back hits carry more than
+:data:`BURIED_FRACTION` of its cosine-weighted solid angle is *buried*; every
+other voxel keeps its lines as they are.  On the default Cornell job 4,482 of
+155,992 voxels are buried (the floor under the blocks); the back-hit
+fractions between 0.1 and 0.8 hold only about 1,100 voxels, so the threshold
+is not a fine line.  Buried voxels alone took that job's per-voxel RMSE
+against Mitsuba from 16.2% to 13.2% (edge and corner voxels 102% -> 72%);
+the surface means moved by 0.5% at most.
+
+Both visibility methods sum, per voxel, the weight of its back hits
+(:func:`back_weight_rows` for the walk's rows, :func:`back_weight_lines` for
+a parallel-lines shard) into ``visibility/back_weight``; the stage compares
+it with the voxel's total weight and stores ``visibility/buried``.  Integer
+dot products decide a back hit, as in the visibility pass; the weights are
+float64 (cosine times solid angle).
+"""
+
+import numpy as np
+from numba import prange
+
+from workers.jit import kernel
+
+# A voxel is buried when more than this fraction of its cosine-weighted
+# solid angle ends on the back of a surface.
+BURIED_FRACTION = 0.5
+
+
+@kernel(inline="always")
+def is_back(s0, s1, s2, nq, y):
+    # the line of direction s (pointing away from x) meets voxel y from behind
+    return y >= 0 and s0 * np.int64(nq[y, 0]) + s1 * np.int64(nq[y, 1]) + s2 * np.int64(nq[y, 2]) > 0
+
+
+@kernel(inline="always")
+def _back_weight(v0, v1, v2, dot, nlen, solid, nq, y):
+    # cos(theta) * A(v) of the line v from x (dot = v . n_x, nlen = |n_x|) if it meets y from behind, else 0
+    if not is_back(v0, v1, v2, nq, y):
+        return 0.0
+    return dot / (nlen * np.sqrt(np.float64(v0 * v0 + v1 * v1 + v2 * v2))) * solid
+
+
+@kernel
+def back_weight_rows(hits, start, nq, offsets, solid_angle):
+    """Back-hit weight of the walk's rows ``hits`` (voxels ``start .. start + len(hits) - 1``).
+
+    Parameters
+    ----------
+    hits : (n, W) int32, I(x, v) over x's front directions in sphere order
+    start : int, voxel id of row 0
+    nq : (N, 3) int integer normals; offsets : (D, 3) int32; solid_angle : (D,) float64 sr
+
+    Returns
+    -------
+    (n,) float64 : sum over x's front directions v whose line meets a voxel
+        from behind of ``cos(theta) * A(v)`` (sr).
+    """
+    n = hits.shape[0]
+    out = np.zeros(n)
+    for r in range(n):
+        x = start + r
+        n0 = np.int64(nq[x, 0])
+        n1 = np.int64(nq[x, 1])
+        n2 = np.int64(nq[x, 2])
+        nlen = np.sqrt(np.float64(n0 * n0 + n1 * n1 + n2 * n2))
+        col = 0
+        total = 0.0
+        for d in range(offsets.shape[0]):
+            v0 = np.int64(offsets[d, 0])
+            v1 = np.int64(offsets[d, 1])
+            v2 = np.int64(offsets[d, 2])
+            dot = v0 * n0 + v1 * n1 + v2 * n2
+            if dot <= 0:
+                continue
+            y = hits[r, col]
+            total += _back_weight(v0, v1, v2, dot, nlen, solid_angle[d], nq, y)
+            col += 1
+        out[r] = total
+    return out
+
+
+@kernel(parallel=True)
+def back_weight_lines(rows, nq, offsets, pairs, p0, p1, solid_angle):
+    """Back-hit weight of one parallel-lines shard (pairs ``p0 .. p1-1``), all voxels.
+
+    Parameters
+    ----------
+    rows : (E,) int32, the shard's voxel-major rows
+        (``workers.parallel_lines.voxel_major``): for each voxel in id order
+        its entries for the pairs with ``v . n != 0``, in pair order, I(x, v)
+        where ``v . n > 0`` and I(x, -v) where ``v . n < 0``
+    nq : (N, 3) int; offsets : (D, 3) int32; pairs : (P, 2) int32 sphere
+        indices of v and -v; solid_angle : (D,) float64 sr
+
+    Returns
+    -------
+    (N,) float64 : as :func:`back_weight_rows`, over this shard's pairs.
+
+    Voxel ranges run in parallel: each finds where its rows start from the
+    entry counts of the voxels before it.
+    """
+    n = nq.shape[0]
+    out = np.zeros(n)
+    count = np.zeros(n, np.int64)
+    for x in prange(n):
+        c = 0
+        for p in range(p0, p1):
+            d = pairs[p, 0]
+            if offsets[d, 0] * np.int64(nq[x, 0]) + offsets[d, 1] * np.int64(nq[x, 1]) + offsets[d, 2] * np.int64(nq[x, 2]) != 0:
+                c += 1
+        count[x] = c
+    start = np.zeros(n + 1, np.int64)
+    for x in range(n):
+        start[x + 1] = start[x] + count[x]
+    for x in prange(n):
+        n0 = np.int64(nq[x, 0])
+        n1 = np.int64(nq[x, 1])
+        n2 = np.int64(nq[x, 2])
+        nlen = np.sqrt(np.float64(n0 * n0 + n1 * n1 + n2 * n2))
+        k = start[x]
+        total = 0.0
+        for p in range(p0, p1):
+            d = pairs[p, 0]
+            v0 = np.int64(offsets[d, 0])
+            v1 = np.int64(offsets[d, 1])
+            v2 = np.int64(offsets[d, 2])
+            dot = v0 * n0 + v1 * n1 + v2 * n2
+            if dot == 0:
+                continue
+            y = rows[k]
+            if dot < 0:  # the entry is I(x, -v)
+                d = pairs[p, 1]
+                v0 = -v0
+                v1 = -v1
+                v2 = -v2
+                dot = -dot
+            total += _back_weight(v0, v1, v2, dot, nlen, solid_angle[d], nq, y)
+            k += 1
+        out[x] = total
+    return out
+
+
+def buried_voxels(back_weight, sums):
+    """``(N,) bool``: voxels whose back hits carry more than BURIED_FRACTION of their weight.
+
+    back_weight : (N,) float64 sr, from the kernels above summed over shards
+    sums : (N,) float64 sr, each voxel's sum of ``cos(theta) * A(v)`` over its
+        front directions (``workers.propagate.weight_scales``)
+    """
+    back_weight = np.asarray(back_weight, np.float64)
+    sums = np.asarray(sums, np.float64)
+    return back_weight > BURIED_FRACTION * sums
