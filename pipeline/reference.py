@@ -693,9 +693,10 @@ def compare(job_dir, reference, floor=DEFAULT_FLOOR, b=None) -> dict:
     rmse_c = [float(np.sqrt(np.mean(d[good[:, c], c] ** 2))) for c in range(3)]
     rmse = float(np.sqrt(np.mean(d[good] ** 2)))
     # voxels on one flat face (normal within 10 degrees of the face the
-    # reference point lies on) versus edge and corner voxels, whose blended
-    # normal stands for two faces but whose reference is one point of one face
-    flat_rmse = edge_rmse = float("nan")
+    # reference point lies on) versus edge and corner voxels, whose one normal
+    # stands for two faces; for those also sum(ours) / sum(reference): their
+    # errors of either sign need not cancel (workers.coverage.crease_normals)
+    flat_rmse = edge_rmse = edge_sum = float("nan")
     n_flat = 0
     if "face_normal" in reference:
         cos10 = math.cos(math.radians(10))
@@ -708,6 +709,8 @@ def compare(job_dir, reference, floor=DEFAULT_FLOOR, b=None) -> dict:
         n_flat = int(flat.sum())
         flat_rmse = float(np.sqrt(np.mean(d[gf] ** 2))) if gf.any() else float("nan")
         edge_rmse = float(np.sqrt(np.mean(d[ge] ** 2))) if ge.any() else float("nan")
+        if (~flat).any():
+            edge_sum = float(ours[keep][~flat].sum() / r[~flat].sum())
     noise_rms = float(np.sqrt(np.mean(noise[good] ** 2)))
     worst = max((abs(e) for s in surfaces for e in s["rel_error"] if np.isfinite(e)), default=float("nan"))
     return {
@@ -723,6 +726,7 @@ def compare(job_dir, reference, floor=DEFAULT_FLOOR, b=None) -> dict:
         "voxels_flat": n_flat,
         "voxel_rel_rmse_flat": flat_rmse,
         "voxel_rel_rmse_edge": edge_rmse,
+        "edge_sum_ratio": edge_sum,
         "worst_surface_error": float(worst),
         "surface_target": SURFACE_TARGET,
         "voxel_rmse_target": VOXEL_RMSE_TARGET,
@@ -749,7 +753,8 @@ def format_report(report, seconds=None, samples=None) -> str:
         f"per-voxel relative RMSE: {100 * report['voxel_rel_rmse']:.2f}% (R {100 * c[0]:.2f}%, G {100 * c[1]:.2f}%, "
         f"B {100 * c[2]:.2f}%) over {report['voxels_used']}/{report['voxels']} voxels with B_ref > {report['floor']:.4g}",
         f"  on flat faces ({report['voxels_flat']} voxels, normal within 10 deg of the face, one face in the cube): "
-        f"{100 * report['voxel_rel_rmse_flat']:.2f}%; edge/corner voxels: {100 * report['voxel_rel_rmse_edge']:.2f}%",
+        f"{100 * report['voxel_rel_rmse_flat']:.2f}%; edge/corner voxels: {100 * report['voxel_rel_rmse_edge']:.2f}%"
+        + (f" (sum of ours / sum of Mitsuba's {report['edge_sum_ratio']:.3f})" if np.isfinite(report.get("edge_sum_ratio", np.nan)) else ""),
         f"reference noise: per voxel RMS {100 * report['ref_voxel_rel_noise']:.2f}% (median "
         f"{100 * report['ref_voxel_rel_noise_median']:.2f}%); RMSE without it {100 * report['voxel_rel_rmse_denoised']:.2f}%",
         f"targets: surface means within {100 * report['surface_target']:.0f}% -> worst {100 * report['worst_surface_error']:.2f}% "

@@ -179,7 +179,7 @@ def crease_voxel_normals(tri_grid, triangle_material, ijk, material, normal, cre
                                  np.ascontiguousarray(ijk), np.asarray(material, np.int64), select,
                                  np.asarray(dims, np.int64))
     length = np.linalg.norm(total, axis=1)
-    use = select & (length > 0.01 * area) & (area > 0)
+    use = select & (length > 0.01 * area)  # False where the cube holds none of its surface (0 > 0)
     normal = np.array(normal, copy=True)
     normal[use] = (total[use] / length[use, None]).astype(normal.dtype)
     return normal
@@ -306,9 +306,9 @@ class Visibility:
     "parallel" (``visibility/lines``, one row per shard of direction pairs:
     ``pairs`` (P, 2) sphere indices, ``counts`` (P, 2) voxels on each side of
     each pair, ``pairs_per_shard``, ``heads`` (S, K, 2) where each chunk starts).
-    ``back_weight (N,)``: each voxel's weight of lines that meet a surface from
-    behind, summed over the shards, and ``buried (N,) bool`` the voxels where
-    it is more than half (``workers.buried``; also stored as ``visibility/buried``).
+    ``buried (N,) bool``: the voxels whose lines that meet a surface from behind
+    carry more than half their weight, summed over the shards' ``visibility/back_weight``
+    (``workers.buried``; also stored as ``visibility/buried``).
     """
 
     key: str
@@ -323,7 +323,6 @@ class Visibility:
     counts: np.ndarray | None = None
     pairs_per_shard: int = 0
     heads: np.ndarray | None = None
-    back_weight: np.ndarray | None = None
     buried: np.ndarray | None = None
 
 
@@ -387,7 +386,7 @@ def visibility_stage(config: JobConfig, job: JobDir, vox: Voxels, client, verbos
 
     def result(computed):
         back = np.asarray(job.open_store()["visibility/back_weight"][0, : vox.n], np.float64)
-        return Visibility(key, width, offsets, solid, computed == 0, len(shards), computed, back_weight=back,
+        return Visibility(key, width, offsets, solid, computed == 0, len(shards), computed,
                           buried=_buried(job, vox, offsets, solid, back))
 
     if not todo:
@@ -534,7 +533,7 @@ def parallel_visibility_stage(config: JobConfig, job: JobDir, vox: Voxels, clien
         for s in range(n_shards):  # one shard's row at a time: S x N floats would not fit at scale
             back += back_arr[s, : vox.n]
         return Visibility(key, width, offsets, solid, computed == 0, n_shards, computed, "parallel", pairs, counts, pps,
-                          heads, back, _buried(job, vox, offsets, solid, back))
+                          heads, _buried(job, vox, offsets, solid, back))
 
     if not todo:
         say(f"visibility   reusing store {key}: geometry, voxelization and R unchanged ({n_shards} shards)", verbose)

@@ -75,9 +75,9 @@ def cornell_walk_comparison(tmp_path_factory):
 
 
 # Measured at the default settings (resolution 160, R = 20, parallel lines), 2026-12-17: worst
-# surface mean -2.49% (the floor), per-voxel relative RMSE 11.3% (10.3% on flat faces; the
-# edge and corner voxels, one hemisphere for two faces lit very differently, 46%).  It was
-# 16.2% before buried voxels (workers/buried.py: 12.9%) and crease normals by clipped area.
+# surface mean -2.55% (the floor), per-voxel relative RMSE 11.7% (10.3% on flat faces; the
+# edge and corner voxels, one hemisphere for two faces lit very differently, 52%).  It was
+# 16.2% before buried voxels (workers/buried.py: 13.2%) and crease normals by clipped area.
 # The per-voxel target is not met yet: strict xfail, so the day it is met the test fails and
 # must lose the mark.
 TARGET_NOT_MET = pytest.mark.xfail(strict=True, reason="issue 3's per-voxel target not met at the default settings")
@@ -90,8 +90,10 @@ def _worst(report):
 @pytest.mark.slow
 def test_cornell_accuracy_does_not_regress(cornell_comparison):
     report = cornell_comparison
-    assert _worst(report) < 0.03, R.format_report(report)  # measured 2.49%
-    assert report["voxel_rel_rmse"] < 0.125, R.format_report(report)  # measured 11.3%
+    assert _worst(report) < 0.03, R.format_report(report)  # measured 2.55%
+    assert report["voxel_rel_rmse"] < 0.125, R.format_report(report)  # measured 11.7%
+    # edge and corner voxels: one hemisphere for two faces comes out low in sum (measured 0.833)
+    assert 0.8 < report["edge_sum_ratio"] < 1.0, R.format_report(report)
     light = next(s for s in report["surfaces"] if s["surface"] == "light")
     assert all(abs(e) < 0.01 for e in light["rel_error"])
 
@@ -103,6 +105,7 @@ def test_cornell_walk_accuracy_does_not_regress(cornell_walk_comparison):
     report = cornell_walk_comparison
     assert _worst(report) < 0.09, R.format_report(report)
     assert report["voxel_rel_rmse"] < 0.32, R.format_report(report)
+    assert 0.85 < report["edge_sum_ratio"] < 1.0, R.format_report(report)  # measured 0.887
     light = next(s for s in report["surfaces"] if s["surface"] == "light")
     assert all(abs(e) < 0.01 for e in light["rel_error"])
 

@@ -204,11 +204,11 @@ def crease_normals(tri, triangle_material, ijk, material, select, dims):
     One normal is still one hemisphere for two faces.  Where one face is lit
     and the other faces away from the light, the mean normal sees less of it
     than the mean of the two faces does (``max(0, mean n . l) <= mean max(0,
-    n . l)``): on the default Cornell job the crease voxels' B is now 15% low
-    in sum against Mitsuba's patch means, where the voxelizer's normals had
-    large errors of both signs that mostly cancelled (2% low in sum; RMSE of
-    the edge and corner voxels 72%, against 52% now).  Several rows per
-    crease voxel, one per face, would remove that.
+    n . l)``): on the default Cornell job the edge and corner voxels' B is now
+    17% low in sum against Mitsuba's patch means (``bench/mitsuba_reference.py``
+    prints the ratio, 0.833), where the voxelizer's normals had large errors of
+    both signs that partly cancelled (0.911; their RMSE 72%, against 52% now).
+    Several rows per crease voxel, one per face, would remove that.
 
     Parameters
     ----------
@@ -249,6 +249,7 @@ def crease_normals(tri, triangle_material, ijk, material, select, dims):
     if count == 0:
         return normal_sum, area
     stride = np.array([s1, s2, np.int64(1)])
+    cell = np.empty(3, np.int64)
     for t in range(tri.shape[0]):
         p = tri[t]
         f = np.array([
@@ -288,7 +289,6 @@ def crease_normals(tri, triangle_material, ijk, material, select, dims):
                     v = _find(sorted_keys, sorted_ids, k * stride[d] + u * stride[ua] + w * stride[wa])
                     if v < 0 or material[v] != triangle_material[t]:
                         continue
-                    cell = np.empty(3, np.int64)
                     cell[d] = k
                     cell[ua] = u
                     cell[wa] = w

@@ -22,13 +22,31 @@ from workers.jit import kernel
 from workers.lines import MISS
 
 
-@kernel(parallel=True)
 def weight_scales(nq, offsets, solid_angle, normalize):
     """Per-voxel factor ``s(x) / |nq_x|`` ``(N,) float64`` and the raw weight sums ``(N,)``.
 
     The sweep computes ``cos = (v . nq) / (|v| |nq|)``; folding ``1/|nq|`` and
     the normalisation into one factor keeps the inner loop to one multiply.
+
+    Both depend on the integer normal alone, and voxels share few of them
+    (398 distinct among the default Cornell job's 155,992 voxels, 6,404 among
+    the living room's 100,030 at 1/8), so each is summed once per distinct
+    normal: at N = 10^6 and |Sigma_30| = 9194 a pass over every voxel took
+    10 s.  Each voxel gets exactly the numbers its own pass would give.
     """
+    nq = np.asarray(nq)
+    if len(nq) == 0:
+        return np.empty(0), np.empty(0)
+    # one int64 key per normal (components are within +-2^13 of 0)
+    q = nq.astype(np.int64) + (1 << 14)
+    key = (q[:, 0] << 30) | (q[:, 1] << 15) | q[:, 2]
+    _, first, inverse = np.unique(key, return_index=True, return_inverse=True)
+    scale, sums = _weight_scales(np.ascontiguousarray(nq[first]), offsets, solid_angle, normalize)
+    return scale[inverse], sums[inverse]
+
+
+@kernel(parallel=True)
+def _weight_scales(nq, offsets, solid_angle, normalize):
     n = nq.shape[0]
     inv_len = 1.0 / np.sqrt((offsets.astype(np.float64) ** 2).sum(axis=1))
     scale = np.empty(n, np.float64)
