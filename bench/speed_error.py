@@ -39,7 +39,8 @@ from defaults import config_for  # noqa: E402
 from pipeline import reference as R  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
-DEFAULT_SETTINGS = "32,8,walk 48,12,walk 64,20,walk 64,30,walk 96,20,walk 64,20,parallel 96,30,parallel 128,30,parallel"
+DEFAULT_SETTINGS = ("32,8,walk 48,12,walk 64,20,walk 96,20,walk 64,20,parallel 128,30,parallel 160,20,parallel "
+                    "160,30,parallel")
 
 
 def parse_settings(text):
@@ -118,7 +119,7 @@ def plot(rows, mitsuba, path, width=720, height=480):
 @click.option("--voxels", default=6000, show_default=True, help="voxels per job measured with Mitsuba (random subset)")
 @click.option("--samples", default=4096, show_default=True, help="Mitsuba paths per measured voxel")
 @click.option("--tolerance", default=1e-4, show_default=True, help="[propagation] tolerance of every job")
-@click.option("--mitsuba-job", default="64,20,walk", show_default=True, help="setting whose voxels Mitsuba is timed on")
+@click.option("--mitsuba-job", default="160,30,parallel", show_default=True, help="setting whose voxels Mitsuba is timed on")
 @click.option("--mitsuba-samples", default="16,64,256,1024", show_default=True, help="Mitsuba's own sample counts")
 def main(out, settings, voxels, samples, tolerance, mitsuba_job, mitsuba_samples):
     spp_list = [int(x) for x in mitsuba_samples.split(",") if x]

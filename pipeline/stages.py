@@ -306,9 +306,10 @@ class Visibility:
     "parallel" (``visibility/lines``, one row per shard of direction pairs:
     ``pairs`` (P, 2) sphere indices, ``counts`` (P, 2) voxels on each side of
     each pair, ``pairs_per_shard``, ``heads`` (S, K, 2) where each chunk starts).
-    ``buried (N,) bool``: the voxels whose lines that meet a surface from behind
-    carry more than half their weight, summed over the shards' ``visibility/back_weight``
-    (``workers.buried``; also stored as ``visibility/buried``).
+    ``buried (N,) int8``: OPEN, or SEALED / PARTIAL for the voxels whose lines
+    that meet a surface from behind carry more than half their weight, summed
+    over the shards' ``visibility/back_weight`` (``workers.buried``; also
+    stored as ``visibility/buried``).
     """
 
     key: str
@@ -328,8 +329,8 @@ class Visibility:
 
 def _buried(job, vox, offsets, solid, back):
     # voxels inside a solid, from the back-hit weights and the raw weight sums
-    buried = buried_voxels(back, weight_scales(vox.nq, offsets, solid, False)[1]) if vox.n else np.zeros(0, bool)
-    write_array(job.open_store(), "visibility/buried", buried.astype(np.int8))
+    buried = buried_voxels(back, weight_scales(vox.nq, offsets, solid, False)[1]) if vox.n else np.zeros(0, np.int8)
+    write_array(job.open_store(), "visibility/buried", buried)
     return buried
 
 
@@ -704,6 +705,8 @@ def propagation_key(vox: Voxels, vis: Visibility, config: JobConfig) -> str:
         # checkpoints hold error bounds: since they are relative to max |B - E|, not max |B|,
         # an older checkpoint's "converged" no longer means the same
         ("error_scale", "reflected"),
+        # the lines that escape at a solid's foot keep their hits (workers.buried, 12-17, second change)
+        ("buried", "partial"),
     )
 
 
@@ -737,7 +740,7 @@ def propagation_stage(config: JobConfig, job: JobDir, vox: Voxels, vis: Visibili
         sweep, what = _rows_sweep(job, vox, vis, p.method, wdir, scale, emit, rho, background, buried)
     accel = f", Anderson mixing of depth {p.anderson}" if p.anderson else (", extrapolating" if p.extrapolate else "")
     say(
-        f"propagate    {p.method}, {what} per sweep, {int(buried.sum())} voxels inside solids, contraction <= {q:.4f}, "
+        f"propagate    {p.method}, {what} per sweep, {int(np.count_nonzero(buried))} voxels inside solids, contraction <= {q:.4f}, "
         f"stop when the error bound < {p.tolerance:g}" + accel,
         verbose,
     )
@@ -907,9 +910,9 @@ def _rows_sweep(job, vox, vis, method, wdir, scale, emit, rho, background, burie
         b_new = b if method == "gauss-seidel" else np.empty_like(b)
         for c, rows in _prefetched(read, n_chunks):
             if method == "gauss-seidel":
-                gauss_seidel_rows(rows, c * chunk, vox.nq, vis.offsets, wdir, scale, emit, rho, background, buried, b)
+                gauss_seidel_rows(rows, c * chunk, vox.nq, vox.ijk, vis.offsets, wdir, scale, emit, rho, background, buried, b)
             else:
-                jacobi_rows(rows, c * chunk, vox.nq, vis.offsets, wdir, scale, emit, rho, background, buried, b, b_new)
+                jacobi_rows(rows, c * chunk, vox.nq, vox.ijk, vis.offsets, wdir, scale, emit, rho, background, buried, b, b_new)
         return b_new
 
     return sweep, f"{n_chunks} chunks of {chunk} rows"
@@ -959,13 +962,16 @@ def _lines_sweep(job, vox, vis, wdir, scale, emit, rho, background, buried):
     folder = job.store_path / "visibility" / "lines" / "c"
     codec = _blosc_for(lines)
     acc = np.zeros((threads, vox.n, 3))
+    own = np.zeros((threads, vox.n))  # weight of the lines of buried voxels that see the voxel itself
     nq = vox.nq.astype(np.int16)  # read once per chunk: half the bytes
+    ijk = np.ascontiguousarray(vox.ijk)  # read only on the rows of voxels at a solid's foot
     # each thread's buffers, kept from sweep to sweep (decoding into fresh
     # memory is slower, page faults included): the decoded chunk, and the
     # compressed bytes (``_read_into_reused`` grows ``.buf`` when needed)
     outs = [np.empty(chunk, np.int32) for _ in range(threads)]
     inputs = [types.SimpleNamespace(buf=None) for _ in range(threads)]
     wbufs = [np.empty(max(1, pps), np.float64) for _ in range(threads)]  # a row's weights
+    ibufs = [np.empty(max(1, pps), np.int64) for _ in range(threads)]  # and the pair of each entry
 
     def worker(t, b):
         # Thread t takes every T-th chunk in write order, decodes each into
@@ -986,15 +992,17 @@ def _lines_sweep(job, vox, vis, wdir, scale, emit, rho, background, buried):
                 rows = np.asarray(lines[s, k * chunk : k * chunk + n_k])
             vv, ww = weights[s]
             head = vis.heads[s, k]
-            gather_chunk(rows, n_k, int(head[0]), int(head[1]), vv, ww, nq, b, background, buried, acc[t], wbufs[t])
+            gather_chunk(rows, n_k, int(head[0]), int(head[1]), vv, ww, nq, ijk, b, background, buried, acc[t], own[t],
+                         wbufs[t], ibufs[t])
 
     def sweep(b):
         acc[...] = 0.0
+        own[...] = 0.0
         with concurrent.futures.ThreadPoolExecutor(max_workers=threads) as pool:
             for f in [pool.submit(worker, t, b) for t in range(threads)]:
                 f.result()
         b_new = np.empty_like(b)
-        finish_jacobi(acc, emit, rho, scale, b_new)
+        finish_jacobi(acc, own, emit, rho, scale, b_new)
         return b_new
 
     return sweep, f"{len(shards)} shards of {pps} direction pairs ({len(work)} chunks)"

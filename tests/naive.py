@@ -129,12 +129,17 @@ def first_hit(occupied, ids, ijk, nq, crease, x, v):
 
 
 def propagate_dense(hits_rows, dirs_rows, normals, emit, rho, background, sweeps, normalize=True, gauss_seidel=False,
-                    buried=None):
+                    buried=None, nq=None, ijk=None):
     """Radiosity iteration straight from equation (3), in float64 Python loops over rows.
 
     hits_rows[x] : hit ids of x's front directions (-1: background),
     dirs_rows[x] : the matching (offset v, A(v)) pairs, normals : (N, 3).
-    buried[x] : x lies inside a solid: every line of x sees x itself.
+    buried[x] : x lies inside a solid (``workers.buried``), and the lines
+    that see x itself are taken at the new B(x) (solved for): 1 (sealed), every
+    line of x sees x itself; 2 (partial), every line that does not escape
+    does: one that meets its voxel from behind (``v . nq_y > 0``), leaves the
+    grid (-1) or meets a voxel next to x (Chebyshev distance 1).  Needs
+    ``nq`` and ``ijk`` (N, 3) then.
     """
     n = len(hits_rows)
     b = np.array(emit, np.float64).copy()
@@ -145,16 +150,25 @@ def propagate_dense(hits_rows, dirs_rows, normals, emit, rho, background, sweeps
             nx = nx / np.linalg.norm(nx)
             acc = np.zeros(3)
             wsum = 0.0
+            wown = 0.0  # weight of the lines that see x itself by the buried rule
             for y, (v, a) in zip(hits_rows[x], dirs_rows[x]):
                 v = np.asarray(v, np.float64)
                 w = float(nx @ v / np.linalg.norm(v)) * a
                 wsum += w
-                if buried is not None and buried[x]:
-                    y = x
-                acc += w * (src[y] if y >= 0 else np.asarray(background))
-            if normalize:
-                acc /= wsum
-            b[x] = emit[x] + rho[x] * acc
+                sees_itself = False
+                if buried is not None and buried[x] == 1:
+                    sees_itself = True
+                elif buried is not None and buried[x] == 2:
+                    escapes = (y >= 0 and int(np.dot(v, nq[y])) <= 0
+                               and np.abs(np.asarray(ijk[y], int) - np.asarray(ijk[x], int)).max() > 1)
+                    sees_itself = not escapes
+                if sees_itself:
+                    wown += w
+                else:
+                    acc += w * (src[y] if y >= 0 else np.asarray(background))
+            s = 1.0 / wsum if normalize else 1.0
+            # B = E + rho s (acc + wown B), solved for B
+            b[x] = (emit[x] + rho[x] * s * acc) / (1.0 - rho[x] * s * wown)
     return b
 
 

@@ -219,14 +219,16 @@ def test_chunk_gather_equals_the_row_sweep():
     background = np.array([0.3, 0.2, 0.1])
     scale, _ = weight_scales(nq, offsets, solid, True)
     wdir = direction_weights(offsets, solid)
-    buried = rng.random(n) < 0.3  # some rows see only themselves (workers.buried)
+    # some rows see only themselves, some themselves on their back hits (workers.buried)
+    buried = np.where(rng.random(n) < 0.3, rng.integers(1, 3, n), 0).astype(np.int8)
     back_rows = back_weight_rows(rows, 0, nq, offsets, solid)
     want = np.empty_like(b)
-    jacobi_rows(rows, 0, nq, offsets, wdir, scale, emit, rho, background, buried, b, want)
+    jacobi_rows(rows, 0, nq, ijk, offsets, wdir, scale, emit, rho, background, buried, b, want)
     backs = []
     for chunk in (37, 1 << 20):
         # two shards of pairs, as the stage stores them, each gathered chunk by chunk
         acc = np.zeros((2, n, 3))
+        own = np.zeros((2, n))
         half = len(pairs) // 2
         for t, (p0, p1) in enumerate(((0, half), (half, len(pairs)))):
             c = pair_counts(nq, offsets, pairs, p0, p1)
@@ -237,10 +239,10 @@ def test_chunk_gather_equals_the_row_sweep():
             vv, ww = pair_weights(pairs, p0, p1, offsets, wdir)
             for k in range(len(heads)):
                 part = stored[k * chunk : (k + 1) * chunk]
-                gather_chunk(part, len(part), heads[k, 0], heads[k, 1], vv, ww, nq, b, background, buried, acc[t],
-                             np.empty(len(vv)))
+                gather_chunk(part, len(part), heads[k, 0], heads[k, 1], vv, ww, nq, ijk, b, background, buried, acc[t],
+                             own[t], np.empty(len(vv)), np.empty(len(vv), np.int64))
         got_b = np.empty_like(b)
-        finish_jacobi(acc, emit, rho, scale, got_b)
+        finish_jacobi(acc, own, emit, rho, scale, got_b)
         assert np.allclose(got_b, want, rtol=1e-12, atol=1e-12), chunk
     # the back-hit weight (workers.buried) of the two layouts, against numpy
     # over every (x, v): cos * A(v) where I(x, v) has v . n_y > 0

@@ -24,9 +24,10 @@ def traced(ijk, nq, dims, radius, crease=None):
 
 
 def solve(hits, nq, offsets, solid, emit, rho, sweeps, method, normalize=True, chunk=None, background=(0, 0, 0),
-          buried=None):
+          buried=None, ijk=None):
     scale, _ = weight_scales(nq, offsets, solid, normalize)
-    buried = np.zeros(len(nq), bool) if buried is None else buried
+    buried = np.zeros(len(nq), np.int8) if buried is None else buried
+    ijk = np.zeros((len(nq), 3), np.int32) if ijk is None else ijk
     wdir = direction_weights(offsets, solid)
     bg = np.asarray(background, np.float64)
     b = emit.copy()
@@ -36,9 +37,9 @@ def solve(hits, nq, offsets, solid, emit, rho, sweeps, method, normalize=True, c
         for r0 in range(0, len(hits), chunk):
             rows = np.ascontiguousarray(hits[r0 : r0 + chunk])
             if method == "gauss-seidel":
-                gauss_seidel_rows(rows, r0, nq, offsets, wdir, scale, emit, rho, bg, buried, b)
+                gauss_seidel_rows(rows, r0, nq, ijk, offsets, wdir, scale, emit, rho, bg, buried, b)
             else:
-                jacobi_rows(rows, r0, nq, offsets, wdir, scale, emit, rho, bg, buried, b, new)
+                jacobi_rows(rows, r0, nq, ijk, offsets, wdir, scale, emit, rho, bg, buried, b, new)
         b = new
     return b
 
@@ -89,17 +90,24 @@ def test_kernel_equals_naive_equation(method):
     emit = rng.random((n, 3)) * (rng.random((n, 1)) < 0.1)
     rho = rng.random((n, 3)) * 0.9
     background = (0.2, 0.1, 0.0)
-    # a random third of the voxels taken as buried: the rule is per voxel and per line
-    buried = rng.random(n) < 0.3
-    fast = solve(hits, nq, offsets, solid, emit, rho, 4, method, background=background, buried=buried)
+    # a random third of the voxels taken as buried, half of them sealed and
+    # half partial: the rule is per voxel and, on a partial one, per line
+    buried = np.where(rng.random(n) < 0.3, rng.integers(1, 3, n), 0).astype(np.int8)
+    fast = solve(hits, nq, offsets, solid, emit, rho, 4, method, background=background, buried=buried, ijk=ijk)
     hit_rows, dir_rows = [], []
     for x in range(n):
         front = [(v, a) for v, a in zip(offsets, solid) if int(v @ nq[x]) > 0]
         hit_rows.append([int(y) for y in hits[x, : len(front)]])
         dir_rows.append(front)
     slow = naive.propagate_dense(hit_rows, dir_rows, nq, emit, rho, background, 4, gauss_seidel=(method == "gauss-seidel"),
-                                 buried=buried)
+                                 buried=buried, nq=nq, ijk=ijk)
     assert np.allclose(fast, slow, rtol=1e-12, atol=1e-14)
+    # a partial row's back hits exist here, and seeing x on them changes the answer
+    sealed = naive.propagate_dense(hit_rows, dir_rows, nq, emit, rho, background, 4, gauss_seidel=(method == "gauss-seidel"),
+                                   buried=np.where(buried > 0, 1, 0), nq=nq, ijk=ijk)
+    opened = naive.propagate_dense(hit_rows, dir_rows, nq, emit, rho, background, 4, gauss_seidel=(method == "gauss-seidel"),
+                                   buried=np.where(buried == 1, 1, 0), nq=nq, ijk=ijk)
+    assert not np.allclose(sealed, slow, rtol=1e-6) and not np.allclose(opened, slow, rtol=1e-6)
     # the rule changes the answer
     plain = naive.propagate_dense(hit_rows, dir_rows, nq, emit, rho, background, 4, gauss_seidel=(method == "gauss-seidel"))
     assert not np.allclose(plain, slow, rtol=1e-6)

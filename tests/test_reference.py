@@ -74,13 +74,11 @@ def cornell_walk_comparison(tmp_path_factory):
     return _cornell_against_stored(tmp_path_factory, CONFIG_WALK, STORED_WALK)
 
 
-# Measured at the default settings (resolution 160, R = 20, parallel lines), 2026-12-17: worst
-# surface mean -2.55% (the floor), per-voxel relative RMSE 11.7% (10.3% on flat faces; the
-# edge and corner voxels, one hemisphere for two faces lit very differently, 52%).  It was
-# 16.2% before buried voxels (workers/buried.py: 13.2%) and crease normals by clipped area.
-# The per-voxel target is not met yet: strict xfail, so the day it is met the test fails and
-# must lose the mark.
-TARGET_NOT_MET = pytest.mark.xfail(strict=True, reason="issue 3's per-voxel target not met at the default settings")
+# Measured at the default settings (resolution 160, R = 30, parallel lines), 2026-12-17: worst
+# surface mean -2.85% (the floor), per-voxel relative RMSE 9.62% (8.27% on flat faces; the
+# edge and corner voxels, one hemisphere for two faces lit very differently, 46%).  It was
+# 16.2% on 12-16, before buried voxels (workers/buried.py), crease normals by clipped area,
+# the escaping lines of voxels at a solid's foot and R = 30 (11.4% at R = 20).
 
 
 def _worst(report):
@@ -90,10 +88,11 @@ def _worst(report):
 @pytest.mark.slow
 def test_cornell_accuracy_does_not_regress(cornell_comparison):
     report = cornell_comparison
-    assert _worst(report) < 0.03, R.format_report(report)  # measured 2.55%
-    assert report["voxel_rel_rmse"] < 0.125, R.format_report(report)  # measured 11.7%
-    # edge and corner voxels: one hemisphere for two faces comes out low in sum (measured 0.833)
-    assert 0.8 < report["edge_sum_ratio"] < 1.0, R.format_report(report)
+    assert _worst(report) < 0.03, R.format_report(report)  # measured 2.85%
+    assert report["voxel_rel_rmse_flat"] < 0.09, R.format_report(report)  # measured 8.27%
+    # edge and corner voxels: one hemisphere for two faces comes out low in sum (measured 0.864)
+    assert report["voxel_rel_rmse_edge"] < 0.5, R.format_report(report)  # measured 46.4%
+    assert 0.83 < report["edge_sum_ratio"] < 1.0, R.format_report(report)
     light = next(s for s in report["surfaces"] if s["surface"] == "light")
     assert all(abs(e) < 0.01 for e in light["rel_error"])
 
@@ -123,7 +122,6 @@ def test_cornell_surface_means_match_mitsuba(cornell_comparison):
 
 
 @pytest.mark.slow
-@TARGET_NOT_MET
 def test_cornell_per_voxel_rmse_against_mitsuba(cornell_comparison):
     report = cornell_comparison
     assert report["voxels_used"] > 0.9 * report["voxels"]  # the floor under the blocks is left out

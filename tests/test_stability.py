@@ -218,12 +218,15 @@ def test_touching_boxes_in_a_closed_room(tmp_path, visibility):
     assert not (buried & ~hidden).any()
     assert buried.sum() > 0.9 * hidden.sum()
     assert (hits == -1).sum() < 5e-4 * (hits >= -1).sum()  # measured 1.5e-4 (walk and parallel)
-    # A buried voxel's lines all see itself, so in a furnace it stays at E / (1 - rho) and
-    # the lines that slip into the hidden voxels lose nothing.  rho = 0.9 amplifies 10x.
-    # Measured: walk exact (worst 0 in float32; 0.56% before buried voxels); parallel
-    # lines (which see more of the hidden seam voxels): worst 2.0%, median 1.8e-4
-    # (2.3% and 1.3e-4 before).
-    worst, median = (1e-5, 1e-6) if visibility == "walk" else (3e-2, 3e-4)
+    # A buried voxel's lines that do not escape see itself, so in a furnace it stays at
+    # E / (1 - rho) and the lines that slip into the hidden voxels lose nothing.  rho = 0.9
+    # amplifies 10x.  Measured: walk within the job's tolerance (worst 8.2e-6, median 6.7e-6, from
+    # below; exact in float32 while the buried voxels were iterated like the rest, and the
+    # extrapolation then met one uniform rate; 0.56% before buried voxels); parallel lines
+    # (which see more of the hidden seam voxels): worst 2.1%, median 1.8e-4 (2.3% and 1.3e-4
+    # before; 3.1% when a partial voxel's hits next to it, the boxes' bottoms in contact
+    # with the floor, were taken as escaping).
+    worst, median = (1e-5, 1e-5) if visibility == "walk" else (3e-2, 3e-4)
     assert np.abs(b_[~hidden] / 10.0 - 1).max() < worst
     assert np.median(np.abs(b_[~hidden] / 10.0 - 1)) < median
 

@@ -15,29 +15,53 @@ squared error).
 What such a voxel stands for is the visible part of the surface in its cube
 (at the block's foot, a strip of floor in the block's contact shadow; deeper
 under it, nothing anyone sees), and its lines, which start inside the solid,
-do not see what that part sees.  So a buried voxel sees only the inside of
-the solid around it, taken to be as bright as the voxel itself: all its
-lines see the voxel,
+do not see what that part sees.  So a buried voxel keeps only the lines that
+*escape*: those that meet a surface from the front beyond its
+26-neighbourhood.  Its other lines (back hits, which crossed the solid;
+misses, which slipped out through the staircase; hits next to it, on the
+solid's shell or on its face in contact with the voxel's surface) see the
+voxel itself, taken to be as bright as the inside of the solid around it:
 
-    B(x) = E(x) + rho(x) s(x) W(x) B(x),   B(x) = E(x) / (1 - rho(x) s(x) W(x)),
+    B(x) = E(x) + rho(x) s(x) (F(x) + W_own(x) B(x)),
 
-with ``W(x)`` the sum of its weights (``s W = 1`` with normalised weights).
+with ``F(x)`` the weighted sum of B over the escaping lines and ``W_own(x)``
+the weight of the others.  The sweeps solve this for B(x)
+(``workers.propagate``), so the self-coupling, up to rho deep in a solid,
+does not slow them down: the same fixed point, still an affine map with
+non-negative coefficients and row sums at most rho.
 
-* A buried voxel that does not emit is black: no light inside a solid.
-* In a closed furnace (uniform E and rho) it stays exactly ``E / (1 - rho)``,
-  as every visible voxel does, so the lines that slip into hidden voxels lose
-  nothing.  Black back hits would not keep this: the furnace with touching
-  boxes in the tests lost up to 86% on its hidden voxels and 5.7% on the
-  visible ones that see them.
-* The gather skips a buried voxel's row (it only sums the row's weights),
-  so the rule costs nothing per entry.  Two alternatives were measured and
-  dropped: testing each entry of a buried row for a back hit (``nq[y]`` read
-  at random; only back hits see the voxel itself, the lines that escape at
-  a block's foot keep theirs) made a sweep of the living room at 1/8 about
-  20% slower, and marking back hits in the store made it 28% larger (12 to
-  17% of the living room's entries are back hits) and the gather slower on
-  the marks' branch.  On the default Cornell job the escaping lines were
-  worth 0.3 points of per-voxel RMSE (11.67% here against 11.34%).
+* Deep under the block (:data:`SEALED`: back hits carry at least
+  :data:`SEALED_FRACTION` of the weight) every line is taken as seeing the
+  voxel, ``B = E / (1 - rho s W)``: black for a voxel that does not emit,
+  and the gather does not even read the row.  Default Cornell job: 3,587 of
+  its 4,484 buried voxels.
+* At the block's foot (:data:`PARTIAL`) the escaping lines see the room, and
+  the others stand for the block's side next to the foot, about as dim as
+  the strip of floor beside it: the structure of a real contact shadow.  In
+  the first form of this rule every line of every buried voxel saw the voxel
+  itself, which made
+  these black (B = 0) where Mitsuba's patch is 0.02 to 0.5: 8% of the
+  default job's per-voxel squared error, from 21 of the 19,414 voxels
+  compared (RMSE 9.89% -> 9.61% at R = 30).  The living room's buried voxels
+  are mostly of this kind (6,508 of 6,673 at 1/8: books that touch each
+  other, curtains against the wall, shelves), and were all black.
+* Hits next to the voxel count as not escaping because of the coplanar
+  contact: a box standing on a floor shares its bottom face's voxels with
+  the floor, and where the bottom face wins a voxel, its lines go down out
+  of the grid (B = 0.44 E / (1 - rho) in the touching-boxes furnace).  Partial
+  floor voxels beside it that took those hits at face value put the visible
+  floor around the box 3.1% low (2.1% with the rule, as before the partial
+  rule).
+* In a closed furnace (uniform E and rho) a buried voxel stays exactly
+  ``E / (1 - rho)``, as every visible voxel does, so the lines that slip into
+  hidden voxels lose nothing.  Black back hits would not keep this: the
+  furnace with touching boxes in the tests lost up to 86% on its hidden
+  voxels and 5.7% on the visible ones that see them.
+* Cost.  A partial row is read entry by entry with two random reads per
+  entry (the hit's normal and position): the living room's sweeps at 1/8
+  went from 1.3-1.9 s to 2.0-2.4 s (12 sweeps either way).  Marking back
+  hits in the store instead made it 28% larger (12 to 17% of the living
+  room's entries are back hits).
 
 A back hit is not always a buried voxel's: at a concave corner or a crease
 a line from a voxel in the open can meet a neighbour's back through the
@@ -66,8 +90,13 @@ from numba import prange
 from workers.jit import kernel
 
 # A voxel is buried when more than this fraction of its cosine-weighted
-# solid angle ends on the back of a surface.
+# solid angle ends on the back of a surface ...
 BURIED_FRACTION = 0.5
+# ... and sealed when this much does: the few lines that escape (under 1% of
+# the weight) are taken to see the voxel too, so its row is never read.
+SEALED_FRACTION = 0.99
+# values of ``visibility/buried``
+OPEN, SEALED, PARTIAL = 0, 1, 2
 
 
 @kernel(inline="always")
@@ -185,7 +214,7 @@ def back_weight_lines(rows, nq, offsets, pairs, p0, p1, solid_angle):
 
 
 def buried_voxels(back_weight, sums):
-    """``(N,) bool``: voxels whose back hits carry more than BURIED_FRACTION of their weight.
+    """``(N,) int8``: OPEN, or SEALED / PARTIAL for a voxel whose back hits carry more than BURIED_FRACTION of its weight.
 
     back_weight : (N,) float64 sr, from the kernels above summed over shards
     sums : (N,) float64 sr, each voxel's sum of ``cos(theta) * A(v)`` over its
@@ -193,4 +222,8 @@ def buried_voxels(back_weight, sums):
     """
     back_weight = np.asarray(back_weight, np.float64)
     sums = np.asarray(sums, np.float64)
-    return back_weight > BURIED_FRACTION * sums
+    out = np.full(back_weight.shape, OPEN, np.int8)
+    buried = back_weight > BURIED_FRACTION * sums
+    out[buried] = PARTIAL
+    out[buried & (back_weight >= SEALED_FRACTION * sums)] = SEALED
+    return out

@@ -18,6 +18,7 @@ indirect light next to a bright emitter.
 import numpy as np
 from numba import prange
 
+from workers.buried import PARTIAL, SEALED, is_back
 from workers.jit import kernel
 from workers.lines import MISS
 
@@ -76,53 +77,86 @@ def _add_hit(a0, a1, a2, w, y, b, background):
 
 
 @kernel(inline="always")
-def _gather(hits, r, x, nq, offsets, wdir, b, background, buried):
-    # sum_j w_j(x) B(I(x, v_j)), without the per-voxel factor
+def _escapes(x, y, s0, s1, s2, nq, ijk):
+    # A line of a PARTIAL voxel x (at a solid's foot) along s keeps its hit y
+    # only if it meets a surface from the front beyond x's 26-neighbourhood:
+    # a back hit has crossed the solid, a miss has slipped out through the
+    # staircase, and a hit next to x is the solid's shell or its face in
+    # contact with x's surface (workers.buried)
+    if y < 0 or is_back(s0, s1, s2, nq, y):
+        return False
+    return (abs(ijk[y, 0] - ijk[x, 0]) > 1 or abs(ijk[y, 1] - ijk[x, 1]) > 1
+            or abs(ijk[y, 2] - ijk[x, 2]) > 1)
+
+
+@kernel(inline="always")
+def _gather(hits, r, x, nq, ijk, offsets, wdir, b, background, buried):
+    # sum_j w_j(x) B(I(x, v_j)) over the lines that keep their hits, and the
+    # weight of those that see x itself by the buried rule (workers.buried);
+    # both without the per-voxel factor
     a0 = 0.0
     a1 = 0.0
     a2 = 0.0
+    own = 0.0
     col = 0
-    if buried[x]:
-        # inside a solid: every line sees x itself (workers.buried)
-        total = 0.0
+    if buried[x] == SEALED:
+        # deep inside a solid: every line sees x itself, the row is not read
         for d in range(offsets.shape[0]):
             dot = offsets[d, 0] * nq[x, 0] + offsets[d, 1] * nq[x, 1] + offsets[d, 2] * nq[x, 2]
             if dot > 0:
-                total += dot * wdir[d]
-        return total * b[x, 0], total * b[x, 1], total * b[x, 2]
+                own += dot * wdir[d]
+        return a0, a1, a2, own
+    partial = buried[x] == PARTIAL
     for d in range(offsets.shape[0]):
         dot = offsets[d, 0] * nq[x, 0] + offsets[d, 1] * nq[x, 1] + offsets[d, 2] * nq[x, 2]
         if dot <= 0:
             continue
         y = hits[r, col]
         col += 1
-        a0, a1, a2 = _add_hit(a0, a1, a2, dot * wdir[d], y, b, background)
-    return a0, a1, a2
+        if partial and not _escapes(x, y, offsets[d, 0], offsets[d, 1], offsets[d, 2], nq, ijk):
+            own += dot * wdir[d]  # at a solid's foot: only the lines that escape keep their hits
+        else:
+            a0, a1, a2 = _add_hit(a0, a1, a2, dot * wdir[d], y, b, background)
+    return a0, a1, a2, own
 
 
 @kernel(inline="always")
-def _update(hits, r, x, nq, offsets, wdir, scale, emit, rho, b, background, buried):
+def _solve_own(e, rho, s, a, own):
+    # B = E + rho s (a + own B), solved for B: the lines of a buried voxel that
+    # see it itself are taken at the new value, so its self-coupling (up to
+    # rho, deep in a solid) does not slow the sweeps.  The same fixed point;
+    # still affine with non-negative coefficients and row sums <= rho.
+    return (e + rho * s * a) / max(1.0 - rho * s * own, 1e-12)
+
+
+@kernel(inline="always")
+def _update(hits, r, x, nq, ijk, offsets, wdir, scale, emit, rho, b, background, buried):
     # the right-hand side of equation (3) for voxel x, row r of the chunk
-    a0, a1, a2 = _gather(hits, r, x, nq, offsets, wdir, b, background, buried)
+    a0, a1, a2, own = _gather(hits, r, x, nq, ijk, offsets, wdir, b, background, buried)
     s = scale[x]
-    return emit[x, 0] + rho[x, 0] * s * a0, emit[x, 1] + rho[x, 1] * s * a1, emit[x, 2] + rho[x, 2] * s * a2
+    if own == 0.0:
+        return emit[x, 0] + rho[x, 0] * s * a0, emit[x, 1] + rho[x, 1] * s * a1, emit[x, 2] + rho[x, 2] * s * a2
+    return (_solve_own(emit[x, 0], rho[x, 0], s, a0, own), _solve_own(emit[x, 1], rho[x, 1], s, a1, own),
+            _solve_own(emit[x, 2], rho[x, 2], s, a2, own))
 
 
 @kernel(parallel=True)
-def jacobi_rows(hits, row0, nq, offsets, wdir, scale, emit, rho, background, buried, b_old, b_new):
+def jacobi_rows(hits, row0, nq, ijk, offsets, wdir, scale, emit, rho, background, buried, b_old, b_new):
     """Jacobi sweep of rows ``row0 .. row0 + len(hits)``: reads ``b_old``, writes ``b_new``.
 
     Parameters
     ----------
     hits : (rows, width) int32 visibility rows
     row0 : int, voxel id of the first row
-    nq : (N, 3) int32 integer normals, offsets : (D, 3) int32 directions
+    nq : (N, 3) int32 integer normals, ijk : (N, 3) int32 voxel coordinates
+    offsets : (D, 3) int32 directions
     wdir : (D,) float64, ``A(v) / |v|`` per direction
     scale : (N,) float64 from :func:`weight_scales`
     emit, rho : (N, 3) float64 exitance (W/m^2) and reflectance per voxel
     background : (3,) float64 exitance seen by lines leaving the grid
-    buried : (N,) bool, voxels inside a solid (``workers.buried``): all
-        their lines see the voxel itself
+    buried : (N,) int8, voxels inside a solid (``workers.buried``): every
+        line of a SEALED voxel, and every line of a PARTIAL one that does not
+        escape (a back hit, a miss, a hit next to it), sees the voxel itself
     b_old, b_new : (N, 3) float64 radiosity, W/m^2
 
     Returns
@@ -133,7 +167,7 @@ def jacobi_rows(hits, row0, nq, offsets, wdir, scale, emit, rho, background, bur
     change = np.zeros(rows, np.float64)
     for r in prange(rows):
         x = row0 + r
-        n0, n1, n2 = _update(hits, r, x, nq, offsets, wdir, scale, emit, rho, b_old, background, buried)
+        n0, n1, n2 = _update(hits, r, x, nq, ijk, offsets, wdir, scale, emit, rho, b_old, background, buried)
         change[r] = max(abs(n0 - b_old[x, 0]), abs(n1 - b_old[x, 1]), abs(n2 - b_old[x, 2]))
         b_new[x, 0] = n0
         b_new[x, 1] = n1
@@ -142,7 +176,7 @@ def jacobi_rows(hits, row0, nq, offsets, wdir, scale, emit, rho, background, bur
 
 
 @kernel
-def gauss_seidel_rows(hits, row0, nq, offsets, wdir, scale, emit, rho, background, buried, b):
+def gauss_seidel_rows(hits, row0, nq, ijk, offsets, wdir, scale, emit, rho, background, buried, b):
     """In-place Gauss-Seidel sweep of the rows, in row order (section 4.2).
 
     Same parameters as :func:`jacobi_rows` with one array ``b`` updated in
@@ -152,7 +186,7 @@ def gauss_seidel_rows(hits, row0, nq, offsets, wdir, scale, emit, rho, backgroun
     worst = 0.0
     for r in range(hits.shape[0]):
         x = row0 + r
-        n0, n1, n2 = _update(hits, r, x, nq, offsets, wdir, scale, emit, rho, b, background, buried)
+        n0, n1, n2 = _update(hits, r, x, nq, ijk, offsets, wdir, scale, emit, rho, b, background, buried)
         worst = max(worst, abs(n0 - b[x, 0]), abs(n1 - b[x, 1]), abs(n2 - b[x, 2]))
         b[x, 0] = n0
         b[x, 1] = n1
@@ -176,7 +210,7 @@ def pair_weights(pairs, p0, p1, offsets, wdir):
 
 
 @kernel
-def gather_chunk(rows, count, x0, skip, vv, ww, nq, b, background, buried, acc, wbuf):
+def gather_chunk(rows, count, x0, skip, vv, ww, nq, ijk, b, background, buried, acc, own, wbuf, ibuf):
     """Add one decoded chunk of a parallel-lines shard to the gather ``acc``.
 
     The chunk holds ``count`` entries of the shard's voxel-major rows
@@ -195,12 +229,17 @@ def gather_chunk(rows, count, x0, skip, vv, ww, nq, b, background, buried, acc, 
     ----------
     rows : (>= count,) int32 hit ids, count : int, x0 : int, skip : int
     vv : (P, 3) int64, ww : (P, 2) float64, from :func:`pair_weights`
-    nq : (N, 3) int, b : (N, 3) float64 radiosity read by this sweep
+    nq : (N, 3) int, ijk : (N, 3) int32 voxel coordinates
+    b : (N, 3) float64 radiosity read by this sweep
     background : (3,) float64
-    buried : (N,) bool, voxels inside a solid: all their lines see the
-        voxel itself (``workers.buried``)
+    buried : (N,) int8, voxels inside a solid (``workers.buried``): every
+        line of a SEALED voxel, and every line of a PARTIAL one that does not
+        escape (a back hit, a miss, a hit next to it), sees the voxel itself
     acc : (N, 3) float64, accumulated in place
-    wbuf : (>= P,) float64 scratch (a row's weights)
+    own : (N,) float64, accumulated in place: the weight of the lines of
+        buried voxels that see the voxel itself (:func:`finish_jacobi`)
+    wbuf : (>= P,) float64, ibuf : (>= P,) int64 scratch (a row's weights
+        and the pair of each entry)
     """
     m = vv.shape[0]
     k = 0
@@ -223,6 +262,7 @@ def gather_chunk(rows, count, x0, skip, vv, ww, nq, b, background, buried, acc, 
                 dot = vv[i, 0] * n0 + vv[i, 1] * n1 + vv[i, 2] * n2
                 if dot != 0:
                     wbuf[width] = dot * (ww[i, 0] if dot > 0 else ww[i, 1])
+                    ibuf[width] = i if dot > 0 else -1 - i
                     width += 1
             p0, p1, p2, have = n0, n1, n2, True
         # the part of x's row in this chunk: past the entries of the previous
@@ -233,15 +273,23 @@ def gather_chunk(rows, count, x0, skip, vv, ww, nq, b, background, buried, acc, 
         a0 = 0.0
         a1 = 0.0
         a2 = 0.0
-        if buried[x]:
-            # inside a solid: every line sees x itself (workers.buried), so
-            # the row's entries are not even read
-            total = 0.0
+        if buried[x] == SEALED:
+            # deep inside a solid: every line sees x itself (workers.buried),
+            # so the row's entries are not even read
             for j in range(j0, j1):
-                total += wbuf[j]
-            a0 = total * b[x, 0]
-            a1 = total * b[x, 1]
-            a2 = total * b[x, 2]
+                own[x] += wbuf[j]
+        elif buried[x] == PARTIAL:
+            # at a solid's foot: only the lines that escape keep their hits;
+            # an entry's direction is its pair's v (ibuf >= 0) or -v
+            for j in range(j0, j1):
+                y = rows[k + j - j0]
+                i = ibuf[j]
+                sign = 1 if i >= 0 else -1
+                i = i if i >= 0 else -1 - i
+                if _escapes(x, y, sign * vv[i, 0], sign * vv[i, 1], sign * vv[i, 2], nq, ijk):
+                    a0, a1, a2 = _add_hit(a0, a1, a2, wbuf[j], y, b, background)
+                else:
+                    own[x] += wbuf[j]
         else:
             for j in range(j0, j1):
                 a0, a1, a2 = _add_hit(a0, a1, a2, wbuf[j], rows[k + j - j0], b, background)
@@ -253,12 +301,23 @@ def gather_chunk(rows, count, x0, skip, vv, ww, nq, b, background, buried, acc, 
 
 
 @kernel(parallel=True)
-def finish_jacobi(acc, emit, rho, scale, b_new):
-    """``B_new = E + rho * s * sum_t acc[t]`` ``(N, 3)``, after all shards of a sweep are gathered."""
+def finish_jacobi(acc, own, emit, rho, scale, b_new):
+    """``B_new = E + rho * s * sum_t acc[t]`` ``(N, 3)``, after all shards of a sweep are gathered.
+
+    Where the buried rule (``workers.buried``) had lines of x see x itself,
+    ``own`` (T, N) holds their weight, and ``B = E + rho s (acc + own B)`` is
+    solved for B, as in the walk's sweeps.
+    """
     n = emit.shape[0]
     for x in prange(n):
+        w = 0.0
+        for t in range(own.shape[0]):
+            w += own[t, x]
         for k in range(3):
             total = 0.0
             for t in range(acc.shape[0]):
                 total += acc[t, x, k]
-            b_new[x, k] = emit[x, k] + rho[x, k] * scale[x] * total
+            if w == 0.0:
+                b_new[x, k] = emit[x, k] + rho[x, k] * scale[x] * total
+            else:
+                b_new[x, k] = _solve_own(emit[x, k], rho[x, k], scale[x], total, w)

@@ -223,16 +223,19 @@ SETTINGS = """\
 # Voxels along the longest side of the scene bounds (559.2 mm here): h = 3.5 mm,
 # about 156k surface voxels.  The coarsest resolution at which every surface's
 # mean B is within issue 3's 3% of Mitsuba 3 (README, "Accuracy against
-# Mitsuba 3": worst 2.5% here, 2.7% at 144, 2.9% at 176, but 3.4% at 128 and
-# 5.4% at 64, where the blocks' shadows come out too wide).
+# Mitsuba 3": at R = 20 worst 2.5% here, 2.7% at 144, 2.9% at 176, but 3.4% at
+# 128 and 5.4% at 64, where the blocks' shadows come out too wide).
 resolution = 160
 
 [visibility]
 # Radius R (in voxels) of the discrete sphere Sigma_R (paper, section 3.2):
-# |Sigma_20| = 4026 directions, about 2000 per front hemisphere.  Below R = 16
-# the light is sampled by too few directions from the far walls and the
-# images show rings.
-radius = 20
+# |Sigma_30| = 9194 directions, about 4600 per front hemisphere, as in the
+# paper.  The per-voxel error is mostly how many directions find the light:
+# against Mitsuba, relative RMSE 11.4% at R = 20, 10.3% at 24, 10.0% at 28,
+# 9.6% here (issue 3's target is 10%), for a job of 46, 63, 80 and 86 s
+# (python bench/cornell_radius.py).
+# Below R = 16 the far walls show rings.
+radius = 30
 # Families of parallel lines (workers/parallel_lines.py): one O(N) pass per
 # direction pair, whatever the line length.  The paper's octree line walk
 # stays as the reference method: cornell_box_walk.toml.
