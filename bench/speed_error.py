@@ -60,7 +60,7 @@ def plot(rows, mitsuba, path, width=720, height=480):
     img = Image.new("RGB", (width, height), "white")
     d = ImageDraw.Draw(img)
     left, right, top, bottom = 70, width - 20, 20, height - 50
-    xs = [r["job_seconds"] for r in rows] + [m["seconds_all_voxels"] for m in mitsuba]
+    xs = [r["job_seconds"] for r in rows] + [m.get("seconds_all_voxels_fit", m["seconds_all_voxels"]) for m in mitsuba]
     ys = [v for r in rows + mitsuba for v in (r["worst_surface_error"], r["voxel_rmse_flat"]) if v > 0]
     x0, x1 = math.log10(min(xs) / 1.3), math.log10(max(xs) * 1.3)
     y0, y1 = math.log10(min(ys) / 1.5), math.log10(max(ys) * 4.0)  # headroom for the legend
@@ -102,10 +102,10 @@ def plot(rows, mitsuba, path, width=720, height=480):
         d.text((qx + 6, qy - 6), f"{r['resolution']}/{r['radius']:g}", fill=c)
     for m in mitsuba:
         for value, shape in ((m["worst_surface_error"], "disc"), (m["voxel_rmse_flat"], "square")):
-            qx, qy = px(m["seconds_all_voxels"], value)
+            qx, qy = px(m.get("seconds_all_voxels_fit", m["seconds_all_voxels"]), value)
             box = [qx - 4, qy - 4, qx + 4, qy + 4]
             (d.ellipse if shape == "disc" else d.rectangle)(box, fill=(30, 150, 60))
-        qx, qy = px(m["seconds_all_voxels"], m["voxel_rmse_flat"])
+        qx, qy = px(m.get("seconds_all_voxels_fit", m["seconds_all_voxels"]), m["voxel_rmse_flat"])
         d.text((qx + 6, qy - 6), f"{m['samples']} spp", fill=(30, 150, 60))
     d.text((left + 10, top + 8), "disc: worst surface-mean error   square: per-voxel RMSE on flat faces", fill="black")
     d.text((left + 10, top + 22), "red: walk (Gauss-Seidel)   blue: parallel lines (Jacobi)   green: Mitsuba   label: resolution/R",
@@ -172,6 +172,16 @@ def main(out, settings, voxels, samples, tolerance, mitsuba_job, mitsuba_samples
                                  "voxel_rmse": report["voxel_rel_rmse"], "voxel_rmse_flat": report["voxel_rel_rmse_flat"]})
             print(f"  Mitsuba {spp} paths per voxel: {seconds:.1f}s for all {n} voxels, worst surface "
                   f"{100 * report['worst_surface_error']:.2f}%, voxel RMSE {100 * report['voxel_rel_rmse']:.1f}%", flush=True)
+        # Each measured time holds a fixed part per call (the scene build) that
+        # the scaling above multiplies by N / measured voxels too.  A
+        # least-squares line of time against paths separates it: only the
+        # slope scales with the voxels (``seconds_all_voxels_fit``; the plot uses it).
+        if len(mitsuba_rows) >= 2:
+            slope, fixed = np.polyfit([m["samples"] for m in mitsuba_rows],
+                                      [m["measured_seconds"] for m in mitsuba_rows], 1)
+            for m in mitsuba_rows:
+                m["fixed_seconds"] = float(fixed)
+                m["seconds_all_voxels_fit"] = float(fixed + slope * m["samples"] * n / len(ref["ids"]))
     head = ("| resolution | R | method | N | \\|Σ_R\\| | visibility s | propagate s | sweeps | job s | store MB "
             "| worst surface mean | per-voxel RMSE | on flat faces | edge voxels | reference noise |")
     lines = [f"Machine: {machine}. Mitsuba at {voxels} random voxels of each job, {samples} paths each; "
@@ -187,11 +197,16 @@ def main(out, settings, voxels, samples, tolerance, mitsuba_job, mitsuba_samples
         )
     if mitsuba_rows:
         lines += ["", f"Mitsuba itself on the voxels of {mitsuba_job} (N = {target['voxels']:,}), against the "
-                  f"{samples}-path reference: seconds scaled from the {len(ref['ids'])} measured voxels to all N.", "",
-                  "| paths per voxel | seconds, all voxels | worst surface mean | per-voxel RMSE | on flat faces |",
-                  "|---|---|---|---|---|"]
+                  f"{samples}-path reference: seconds measured on the {len(ref['ids'])} voxels, scaled to all N "
+                  "as they are, and with only the per-path part scaled (the fixed part per call, the intercept of "
+                  f"a least-squares line against paths: {mitsuba_rows[0].get('fixed_seconds', float('nan')):.1f} s, "
+                  "counted once).", "",
+                  "| paths per voxel | measured s | seconds, all voxels, scaled | per-path part scaled | "
+                  "worst surface mean | per-voxel RMSE | on flat faces |",
+                  "|---|---|---|---|---|---|---|"]
         for m in mitsuba_rows:
-            lines.append(f"| {m['samples']} | {m['seconds_all_voxels']:.1f} | {100 * m['worst_surface_error']:.2f}% "
+            lines.append(f"| {m['samples']} | {m['measured_seconds']:.1f} | {m['seconds_all_voxels']:.1f} "
+                         f"| {m.get('seconds_all_voxels_fit', float('nan')):.1f} | {100 * m['worst_surface_error']:.2f}% "
                          f"| {100 * m['voxel_rmse']:.1f}% | {100 * m['voxel_rmse_flat']:.1f}% |")
     text = "\n".join(lines) + "\n"
     print()
