@@ -165,18 +165,30 @@ def voxelize_stage(config: JobConfig, job: JobDir, verbose=True) -> Voxels:
 
 
 def crease_voxel_normals(tri_grid, triangle_material, ijk, material, normal, crease, dims):
-    """``normal (N, 3) float32`` with each crease voxel's normal the mean of its surface in its cube.
+    """``normal (N, 3) float32`` with each crease voxel's normal the mean of the surfaces in its cube.
 
     The voxelizer weighs the faces meeting in a voxel by their pixel-centre
     samples; on a crease voxel that can be far from the surface the cube
-    holds (``workers.coverage.crease_normals``).  Where the faces' normals
+    holds (``workers.coverage.crease_normals``).  Every surface in the cube
+    counts, whatever its material: the normal decides the voxel's hemisphere
+    and its tangent-plane tests, and at a concave edge between two materials
+    (a red wall on a white floor) a normal from the voxel's own surface alone
+    lies in the other surface's plane, so half the lines that should meet
+    the wall at once ran along the floor out through it and saw the
+    background.  Counting both took the default Cornell job's per-voxel RMSE
+    against Mitsuba from 9.62% to 9.33% (edge voxels 46% -> 40%, their sum
+    ratio 0.864 -> 0.904), and the same box with one material per part from
+    9.72% to 8.94%, its floor from -4.8% to -3.3%.  Where the faces' normals
     cancel (the two sides of a thin wall) the voxelizer's normal stays.
+    ``triangle_material`` and ``material`` are accepted for the call's shape
+    and not used.
     """
     select = np.asarray(crease, bool)
     if not select.any():
         return normal
-    total, area = crease_normals(np.ascontiguousarray(tri_grid, np.float64), np.asarray(triangle_material, np.int64),
-                                 np.ascontiguousarray(ijk), np.asarray(material, np.int64), select,
+    # one "material" for all: crease_normals then sums every triangle in the cube
+    total, area = crease_normals(np.ascontiguousarray(tri_grid, np.float64), np.zeros(len(tri_grid), np.int64),
+                                 np.ascontiguousarray(ijk), np.zeros(len(ijk), np.int64), select,
                                  np.asarray(dims, np.int64))
     length = np.linalg.norm(total, axis=1)
     use = select & (length > 0.01 * area)  # False where the cube holds none of its surface (0 > 0)

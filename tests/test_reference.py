@@ -75,10 +75,11 @@ def cornell_walk_comparison(tmp_path_factory):
 
 
 # Measured at the default settings (resolution 160, R = 30, parallel lines), 2026-12-17: worst
-# surface mean -2.85% (the floor), per-voxel relative RMSE 9.62% (8.27% on flat faces; the
-# edge and corner voxels, one hemisphere for two faces lit very differently, 46%).  It was
+# surface mean -2.81% (the floor), per-voxel relative RMSE 9.33% (7.85% on flat faces; the
+# edge and corner voxels, one hemisphere for two faces lit very differently, 40%).  It was
 # 16.2% on 12-16, before buried voxels (workers/buried.py), crease normals by clipped area,
-# the escaping lines of voxels at a solid's foot and R = 30 (11.4% at R = 20).
+# the escaping lines of voxels at a solid's foot, R = 30 (11.4% at R = 20) and crease normals
+# from every surface in the cube, whatever its material (9.62% with the voxel's own only).
 
 
 def _worst(report):
@@ -88,23 +89,23 @@ def _worst(report):
 @pytest.mark.slow
 def test_cornell_accuracy_does_not_regress(cornell_comparison):
     report = cornell_comparison
-    assert _worst(report) < 0.03, R.format_report(report)  # measured 2.85%
-    assert report["voxel_rel_rmse_flat"] < 0.09, R.format_report(report)  # measured 8.27%
-    # edge and corner voxels: one hemisphere for two faces comes out low in sum (measured 0.864)
-    assert report["voxel_rel_rmse_edge"] < 0.5, R.format_report(report)  # measured 46.4%
-    assert 0.83 < report["edge_sum_ratio"] < 1.0, R.format_report(report)
+    assert _worst(report) < 0.03, R.format_report(report)  # measured 2.81%
+    assert report["voxel_rel_rmse_flat"] < 0.09, R.format_report(report)  # measured 7.85%
+    # edge and corner voxels: one hemisphere for two faces comes out low in sum (measured 0.904)
+    assert report["voxel_rel_rmse_edge"] < 0.45, R.format_report(report)  # measured 39.8%
+    assert 0.85 < report["edge_sum_ratio"] < 1.0, R.format_report(report)
     light = next(s for s in report["surfaces"] if s["surface"] == "light")
     assert all(abs(e) < 0.01 for e in light["rel_error"])
 
 
 @pytest.mark.slow
 def test_cornell_walk_accuracy_does_not_regress(cornell_walk_comparison):
-    # the paper's line walk at resolution 48, R 16: measured worst surface -8.66% (the floor:
-    # the blocks' shadows come out too wide), per-voxel RMSE 28.9% (35.6% before crease normals)
+    # the paper's line walk at resolution 48, R 16: measured worst surface -8.59% (the floor:
+    # the blocks' shadows come out too wide), per-voxel RMSE 28.5% (35.6% before crease normals)
     report = cornell_walk_comparison
     assert _worst(report) < 0.09, R.format_report(report)
     assert report["voxel_rel_rmse"] < 0.32, R.format_report(report)
-    assert 0.85 < report["edge_sum_ratio"] < 1.0, R.format_report(report)  # measured 0.887
+    assert 0.85 < report["edge_sum_ratio"] < 1.0, R.format_report(report)  # measured 0.896
     light = next(s for s in report["surfaces"] if s["surface"] == "light")
     assert all(abs(e) < 0.01 for e in light["rel_error"])
 

@@ -158,3 +158,26 @@ def test_block_edge_voxels_point_the_way_their_surface_does():
     assert worst_after > 1 - 1e-6
     assert worst_before < 0.9  # the voxelizer's normal was more than 25 degrees off somewhere
     assert np.array_equal(fixed[crease == 0], normal[crease == 0])
+
+
+def test_a_crease_between_two_materials_takes_both_surfaces():
+    # A floor (material 0, normal +y) meeting a wall (material 1, normal +x) at a concave
+    # edge through the centres of the voxels (1, 1, k).  The edge voxel is the floor's, but
+    # its normal comes from both surfaces in its cube (0.5 voxel^2 each): from the floor
+    # alone it lay in the wall's plane, and lines ran along the floor out through the wall.
+    from pipeline.stages import crease_voxel_normals
+
+    def quad(a, b, c, d):
+        return [np.array([a, b, c], float), np.array([a, c, d], float)]
+
+    floor = quad((1.5, 1.5, 0), (1.5, 1.5, 10), (10, 1.5, 10), (10, 1.5, 0))   # normal +y
+    wall = quad((1.5, 1.5, 0), (1.5, 10, 0), (1.5, 10, 10), (1.5, 1.5, 10))    # normal +x
+    tris = np.array(floor + wall)
+    assert np.cross(tris[0, 1] - tris[0, 0], tris[0, 2] - tris[0, 0])[1] > 0
+    assert np.cross(tris[2, 1] - tris[2, 0], tris[2, 2] - tris[2, 0])[0] > 0
+    tmat = np.array([0, 0, 1, 1])
+    ijk = np.array([[1, 1, 5], [4, 1, 5]], np.int32)       # the edge voxel, and a floor voxel off the edge
+    normal = np.array([[0, 1, 0], [0, 1, 0]], np.float32)  # as the voxelizer might leave them
+    fixed = crease_voxel_normals(tris, tmat, ijk, np.array([0, 0]), normal, np.array([1, 0], np.int8), (12, 12, 12))
+    assert np.allclose(fixed[0], [np.sqrt(0.5), np.sqrt(0.5), 0], atol=1e-6)
+    assert np.array_equal(fixed[1], normal[1])  # not a crease voxel: untouched

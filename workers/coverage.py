@@ -189,7 +189,11 @@ def outline_coverage(tri, outline, ijk, normal, own, free, dims):
 
 @kernel
 def crease_normals(tri, triangle_material, ijk, material, select, dims):
-    """Area-weighted mean face normal of each selected voxel's own surface inside its cube.
+    """Area-weighted mean face normal of the surface inside each selected voxel's cube.
+
+    Only triangles whose material equals the voxel's count; the pipeline
+    passes one material for all (``pipeline.stages.crease_voxel_normals``),
+    so every surface in the cube counts.
 
     The voxelizer blends the faces that meet in a voxel in the proportion of
     their pixel-centre samples (or of their edge samples, when no pixel
@@ -198,16 +202,16 @@ def crease_normals(tri, triangle_material, ijk, material, select, dims):
     voxel^2 of the top and 0.193 of the side got a normal halfway up and the
     top's light (B 2.19 against Mitsuba's 0.43 for that patch).  Here each
     selected voxel's normal is the sum of ``area(t inside cube) * n_t`` over the
-    triangles t of its material, normalised: the mean normal of exactly the
-    surface the voxel stands for.
+    triangles t (of its material), normalised.
 
     One normal is still one hemisphere for two faces.  Where one face is lit
     and the other faces away from the light, the mean normal sees less of it
     than the mean of the two faces does (``max(0, mean n . l) <= mean max(0,
-    n . l)``): on the default Cornell job the edge and corner voxels' B is now
-    17% low in sum against Mitsuba's patch means (``bench/mitsuba_reference.py``
-    prints the ratio, 0.833), where the voxelizer's normals had large errors of
-    both signs that partly cancelled (0.911; their RMSE 72%, against 52% now).
+    n . l)``): on the default Cornell job (160/30) the edge and corner voxels'
+    B is 10% low in sum against Mitsuba's patch means (``bench/mitsuba_reference.py``
+    prints the ratio, 0.904; their RMSE 40%).  At 160/20 with the voxelizer's
+    normals it was 0.911 from large errors of both signs (RMSE 72%), and 0.833
+    (52%) with the voxel's own material's surface only.
     Several rows per crease voxel, one per face, would remove that.
 
     Parameters

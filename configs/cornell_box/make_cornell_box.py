@@ -233,7 +233,8 @@ resolution = 160
 # paper.  The per-voxel error is mostly how many directions find the light:
 # against Mitsuba, relative RMSE 11.4% at R = 20, 10.3% at 24, 10.0% at 28,
 # 9.6% here (issue 3's target is 10%), for a job of 46, 63, 80 and 86 s
-# (python bench/cornell_radius.py).
+# (python bench/cornell_radius.py; 9.3% here with crease normals from every
+# surface in the cube, measured after that series).
 # Below R = 16 the far walls show rings.
 radius = 30
 # Families of parallel lines (workers/parallel_lines.py): one O(N) pass per
