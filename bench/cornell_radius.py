@@ -20,7 +20,6 @@ from __future__ import annotations
 import json
 import os
 import platform
-import re
 import shutil
 import subprocess
 import sys
@@ -29,20 +28,13 @@ from pathlib import Path
 
 import click
 
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from scale import config_copy  # noqa: E402  (the same config writer as the scale bench)
+
 ROOT = Path(__file__).resolve().parents[1]
 CONFIG = ROOT / "configs" / "cornell_box" / "cornell_box.toml"
 REFERENCE = ROOT / "tests" / "data" / "cornell_reference.npz"
-
-
-def config_for(radius: float, dest: Path) -> Path:
-    """The default config with ``radius`` and the mesh path made absolute, written to ``dest``."""
-    text = CONFIG.read_text()
-    text, n = re.subn(r"(?m)^radius = .*$", f"radius = {radius:g}", text)
-    if n != 1:
-        raise click.ClickException(f"{CONFIG}: expected one 'radius = ' line, found {n}")
-    text = text.replace('mesh = "cornell_box.obj"', f'mesh = "{CONFIG.parent / "cornell_box.obj"}"')
-    dest.write_text(text)
-    return dest
 
 
 def run_one(radius: float, out: Path) -> dict:
@@ -50,7 +42,7 @@ def run_one(radius: float, out: Path) -> dict:
 
     job = out / f"R{radius:g}"
     shutil.rmtree(job, ignore_errors=True)
-    cfg = config_for(radius, out / f"R{radius:g}.toml")
+    cfg = config_copy(CONFIG, out / f"R{radius:g}.toml", {("visibility", "radius"): float(radius)})
     log = out / f"R{radius:g}.log"
     t0 = time.perf_counter()
     with open(log, "w") as f:

@@ -47,7 +47,7 @@ ARRAYS = {
               "per chunk of a shard row: the voxel of its first entry, and that voxel's entries in earlier chunks"),
         _spec("visibility/back_weight", "float32", ("S", "N"), "sr/pi",
               "per shard (one row for the walk), each voxel's sum of cos * A(v) over the lines that meet a surface from behind"),
-        _spec("visibility/buried", "int8", ("N",), "1", "0 open; 1 sealed, 2 partial for a voxel inside a solid (its back hits carry more than half its weight): every line of a sealed voxel (back hits 99% of the weight or more), and every back hit of a partial one, sees the voxel itself"),
+        _spec("visibility/buried", "int8", ("N",), "1", "0 open; 1 sealed, 2 partial for a voxel inside a solid (its back hits carry more than half its weight): every line of a sealed voxel (back hits 99% of the weight or more), and every line of a partial one that does not escape (a back hit, a miss, a hit in its 26-neighbourhood), sees the voxel itself"),
         _spec("radiosity/B", "float32", ("N", "3"), "W/m^2", "RGB radiosity of each voxel"),
     )
 }

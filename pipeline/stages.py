@@ -119,7 +119,7 @@ def voxelize_stage(config: JobConfig, job: JobDir, verbose=True) -> Voxels:
     )
     # a crease voxel (box edge or corner) averages faces more than 18 degrees apart
     crease = (spread < CREASE_COS).astype(np.int8)
-    normal = crease_voxel_normals(grid.to_grid(scene.triangles), scene.triangle_material, ijk, material, normal, crease,
+    normal = crease_voxel_normals(grid.to_grid(scene.triangles), ijk, normal, crease,
                                   grid.dims)
     tri_area = 0.5 * np.linalg.norm(np.cross(scene.triangles[:, 1] - scene.triangles[:, 0],
                                              scene.triangles[:, 2] - scene.triangles[:, 0]), axis=1)
@@ -164,7 +164,7 @@ def voxelize_stage(config: JobConfig, job: JobDir, verbose=True) -> Voxels:
     )
 
 
-def crease_voxel_normals(tri_grid, triangle_material, ijk, material, normal, crease, dims):
+def crease_voxel_normals(tri_grid, ijk, normal, crease, dims):
     """``normal (N, 3) float32`` with each crease voxel's normal the mean of the surfaces in its cube.
 
     The voxelizer weighs the faces meeting in a voxel by their pixel-centre
@@ -180,15 +180,11 @@ def crease_voxel_normals(tri_grid, triangle_material, ijk, material, normal, cre
     ratio 0.864 -> 0.904), and the same box with one material per part from
     9.72% to 8.94%, its floor from -4.8% to -3.3%.  Where the faces' normals
     cancel (the two sides of a thin wall) the voxelizer's normal stays.
-    ``triangle_material`` and ``material`` are accepted for the call's shape
-    and not used.
     """
     select = np.asarray(crease, bool)
     if not select.any():
         return normal
-    # one "material" for all: crease_normals then sums every triangle in the cube
-    total, area = crease_normals(np.ascontiguousarray(tri_grid, np.float64), np.zeros(len(tri_grid), np.int64),
-                                 np.ascontiguousarray(ijk), np.zeros(len(ijk), np.int64), select,
+    total, area = crease_normals(np.ascontiguousarray(tri_grid, np.float64), np.ascontiguousarray(ijk), select,
                                  np.asarray(dims, np.int64))
     length = np.linalg.norm(total, axis=1)
     use = select & (length > 0.01 * area)  # False where the cube holds none of its surface (0 > 0)

@@ -104,22 +104,21 @@ def test_shards_cover_every_voxel_once():
 
 def test_crease_normals_are_the_mean_normal_of_the_surface_in_the_cube():
     # every voxel of a small grid against the clipped areas summed triangle by triangle
+    # (every triangle counts, whatever its material)
     from workers.coverage import clipped_area, crease_normals
 
     rng = np.random.default_rng(1)
     dims = np.array([9, 8, 7])
     tri = rng.random((12, 3, 3)) * (dims - 1) + 0.5
-    tmat = rng.integers(0, 2, len(tri))
     ijk = np.stack(np.meshgrid(*[np.arange(d) for d in dims], indexing="ij"), -1).reshape(-1, 3).astype(np.int32)
-    mat = rng.integers(0, 2, len(ijk))
     select = rng.random(len(ijk)) < 0.7
-    total, area = crease_normals(tri, tmat, ijk, mat, select, dims)
+    total, area = crease_normals(tri, ijk, select, dims)
     fn = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
     fn /= np.linalg.norm(fn, axis=1, keepdims=True)
     want_a = np.zeros(len(ijk))
     want_n = np.zeros((len(ijk), 3))
     for v in np.flatnonzero(select):
-        for t in np.flatnonzero(tmat == mat[v]):
+        for t in range(len(tri)):
             a = clipped_area(np.ascontiguousarray(tri[t]), *ijk[v])
             want_a[v] += a
             want_n[v] += a * fn[t]
@@ -145,7 +144,7 @@ def test_block_edge_voxels_point_the_way_their_surface_does():
     ijk, normal, material, centred, spread, covered, share = voxelize(
         tris, cn, np.zeros(len(tris), np.int32), np.zeros(1, np.int32), np.array(grid.dims), with_centred=True)
     crease = (spread < CREASE_COS).astype(np.int8)
-    fixed = crease_voxel_normals(tris, np.zeros(len(tris), np.int64), ijk, material, normal, crease, grid.dims)
+    fixed = crease_voxel_normals(tris, ijk, normal, crease, grid.dims)
     assert crease.sum() > 20
     from workers.coverage import clipped_area
 
@@ -175,9 +174,8 @@ def test_a_crease_between_two_materials_takes_both_surfaces():
     tris = np.array(floor + wall)
     assert np.cross(tris[0, 1] - tris[0, 0], tris[0, 2] - tris[0, 0])[1] > 0
     assert np.cross(tris[2, 1] - tris[2, 0], tris[2, 2] - tris[2, 0])[0] > 0
-    tmat = np.array([0, 0, 1, 1])
     ijk = np.array([[1, 1, 5], [4, 1, 5]], np.int32)       # the edge voxel, and a floor voxel off the edge
     normal = np.array([[0, 1, 0], [0, 1, 0]], np.float32)  # as the voxelizer might leave them
-    fixed = crease_voxel_normals(tris, tmat, ijk, np.array([0, 0]), normal, np.array([1, 0], np.int8), (12, 12, 12))
+    fixed = crease_voxel_normals(tris, ijk, normal, np.array([1, 0], np.int8), (12, 12, 12))
     assert np.allclose(fixed[0], [np.sqrt(0.5), np.sqrt(0.5), 0], atol=1e-6)
     assert np.array_equal(fixed[1], normal[1])  # not a crease voxel: untouched

@@ -188,12 +188,12 @@ def outline_coverage(tri, outline, ijk, normal, own, free, dims):
 
 
 @kernel
-def crease_normals(tri, triangle_material, ijk, material, select, dims):
-    """Area-weighted mean face normal of the surface inside each selected voxel's cube.
+def crease_normals(tri, ijk, select, dims):
+    """Area-weighted mean face normal of the surfaces inside each selected voxel's cube.
 
-    Only triangles whose material equals the voxel's count; the pipeline
-    passes one material for all (``pipeline.stages.crease_voxel_normals``),
-    so every surface in the cube counts.
+    Every triangle counts, whatever its material: the normal decides the
+    voxel's hemisphere and its tangent-plane tests, so it must see every
+    surface the cube holds (``pipeline.stages.crease_voxel_normals``).
 
     The voxelizer blends the faces that meet in a voxel in the proportion of
     their pixel-centre samples (or of their edge samples, when no pixel
@@ -202,7 +202,7 @@ def crease_normals(tri, triangle_material, ijk, material, select, dims):
     voxel^2 of the top and 0.193 of the side got a normal halfway up and the
     top's light (B 2.19 against Mitsuba's 0.43 for that patch).  Here each
     selected voxel's normal is the sum of ``area(t inside cube) * n_t`` over the
-    triangles t (of its material), normalised.
+    triangles t, normalised.
 
     One normal is still one hemisphere for two faces.  Where one face is lit
     and the other faces away from the light, the mean normal sees less of it
@@ -211,20 +211,20 @@ def crease_normals(tri, triangle_material, ijk, material, select, dims):
     B is 10% low in sum against Mitsuba's patch means (``bench/mitsuba_reference.py``
     prints the ratio, 0.904; their RMSE 40%).  At 160/20 with the voxelizer's
     normals it was 0.911 from large errors of both signs (RMSE 72%), and 0.833
-    (52%) with the voxel's own material's surface only.
+    (52%) when only the voxel's own material's triangles counted.
     Several rows per crease voxel, one per face, would remove that.
 
     Parameters
     ----------
     tri : (T, 3, 3) float64 triangles, grid coordinates
-    triangle_material : (T,) int; ijk : (N, 3) int32; material : (N,) int
+    ijk : (N, 3) int32
     select : (N,) bool, the voxels to compute (crease voxels)
     dims : (3,) int64 grid shape
 
     Returns
     -------
     normal_sum : (N, 3) float64, voxel^2 (zero where not selected)
-    area : (N,) float64, voxel^2 of the voxel's material inside its cube
+    area : (N,) float64, voxel^2 of surface inside its cube
 
     Cost: for each triangle, the columns of its dominant projection and the
     one to three voxels the plane crosses in each, one binary search each:
@@ -291,7 +291,7 @@ def crease_normals(tri, triangle_material, ijk, material, select, dims):
                 k_hi = min(np.int64(np.floor(min(h_hi, dmax))), hi[d])
                 for k in range(k_lo, k_hi + 1):
                     v = _find(sorted_keys, sorted_ids, k * stride[d] + u * stride[ua] + w * stride[wa])
-                    if v < 0 or material[v] != triangle_material[t]:
+                    if v < 0:
                         continue
                     cell[d] = k
                     cell[ua] = u

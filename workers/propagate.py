@@ -125,7 +125,8 @@ def _solve_own(e, rho, s, a, own):
     # B = E + rho s (a + own B), solved for B: the lines of a buried voxel that
     # see it itself are taken at the new value, so its self-coupling (up to
     # rho, deep in a solid) does not slow the sweeps.  The same fixed point;
-    # still affine with non-negative coefficients and row sums <= rho.
+    # still affine with non-negative coefficients and row sums <= rho.  With
+    # own = 0 (every other voxel) it is E + rho s a exactly: x / 1.0 == x.
     return (e + rho * s * a) / max(1.0 - rho * s * own, 1e-12)
 
 
@@ -134,8 +135,6 @@ def _update(hits, r, x, nq, ijk, offsets, wdir, scale, emit, rho, b, background,
     # the right-hand side of equation (3) for voxel x, row r of the chunk
     a0, a1, a2, own = _gather(hits, r, x, nq, ijk, offsets, wdir, b, background, buried)
     s = scale[x]
-    if own == 0.0:
-        return emit[x, 0] + rho[x, 0] * s * a0, emit[x, 1] + rho[x, 1] * s * a1, emit[x, 2] + rho[x, 2] * s * a2
     return (_solve_own(emit[x, 0], rho[x, 0], s, a0, own), _solve_own(emit[x, 1], rho[x, 1], s, a1, own),
             _solve_own(emit[x, 2], rho[x, 2], s, a2, own))
 
@@ -317,7 +316,4 @@ def finish_jacobi(acc, own, emit, rho, scale, b_new):
             total = 0.0
             for t in range(acc.shape[0]):
                 total += acc[t, x, k]
-            if w == 0.0:
-                b_new[x, k] = emit[x, k] + rho[x, k] * scale[x] * total
-            else:
-                b_new[x, k] = _solve_own(emit[x, k], rho[x, k], scale[x], total, w)
+            b_new[x, k] = _solve_own(emit[x, k], rho[x, k], scale[x], total, w)
