@@ -87,7 +87,7 @@ float64 (cosine times solid angle).
 import numpy as np
 from numba import prange
 
-from workers.jit import kernel
+from workers.jit import index, kernel
 
 # A voxel is buried when more than this fraction of its cosine-weighted
 # solid angle ends on the back of a surface ...
@@ -102,7 +102,10 @@ OPEN, SEALED, PARTIAL = 0, 1, 2
 @kernel(inline="always")
 def is_back(s0, s1, s2, nq, y):
     # the line of direction s (pointing away from x) meets voxel y from behind
-    return y >= 0 and s0 * np.int64(nq[y, 0]) + s1 * np.int64(nq[y, 1]) + s2 * np.int64(nq[y, 2]) > 0
+    if y < 0:
+        return False
+    iy = index(y)
+    return s0 * np.int64(nq[iy, 0]) + s1 * np.int64(nq[iy, 1]) + s2 * np.int64(nq[iy, 2]) > 0
 
 
 @kernel(inline="always")
@@ -200,7 +203,7 @@ def back_weight_lines(rows, nq, offsets, pairs, p0, p1, solid_angle):
             dot = v0 * n0 + v1 * n1 + v2 * n2
             if dot == 0:
                 continue
-            y = rows[k]
+            y = rows[index(k)]
             if dot < 0:  # the entry is I(x, -v)
                 d = pairs[p, 1]
                 v0 = -v0

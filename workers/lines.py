@@ -36,7 +36,7 @@ products with the integer normals (unit normals times NORMAL_SCALE).
 
 import numpy as np
 
-from workers.jit import kernel
+from workers.jit import index, kernel
 from workers.octree import EMPTY, locate
 
 # I(x, v) of a line that leaves the grid: it sees the background.
@@ -130,9 +130,10 @@ def own_surface(y, v0, v1, v2, n0, n1, n2, x0, x1, x2, ijk, nq):
     surface, y's normal is within 60 degrees of x's, and y's centre is less
     than 1.5 voxels above x's tangent plane.  Shared with the parallel lines.
     """
-    leaving = v0 * nq[y, 0] + v1 * nq[y, 1] + v2 * nq[y, 2] > 0
-    same = n0 * nq[y, 0] + n1 * nq[y, 1] + n2 * nq[y, 2] >= _SAME_SURFACE_DOT
-    height2 = 2 * ((ijk[y, 0] - x0) * n0 + (ijk[y, 1] - x1) * n1 + (ijk[y, 2] - x2) * n2)
+    iy = index(y)  # y >= 0: unsigned, no negative-index fix-up (workers.jit.index)
+    leaving = v0 * nq[iy, 0] + v1 * nq[iy, 1] + v2 * nq[iy, 2] > 0
+    same = n0 * nq[iy, 0] + n1 * nq[iy, 1] + n2 * nq[iy, 2] >= _SAME_SURFACE_DOT
+    height2 = 2 * ((ijk[iy, 0] - x0) * n0 + (ijk[iy, 1] - x1) * n1 + (ijk[iy, 2] - x2) * n2)
     return leaving and same and height2 < _SLAB_TWICE
 
 

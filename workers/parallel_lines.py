@@ -50,7 +50,7 @@ ids better than in deltas (2.35x against 1.72x on the pair streams).
 import numpy as np
 from numba import prange
 
-from workers.jit import kernel
+from workers.jit import index, kernel
 from workers.lines import MISS, NORMAL_SCALE, own_surface
 from workers.octree import EMPTY, locate
 
@@ -171,6 +171,7 @@ def link_lines(v0, v1, v2, dims, ijk, order, row_start, row_b, slab_row, last, n
         the line cell by cell
     """
     A, B, C, a, b, c, sB, sC = line_frame(v0, v1, v2)
+    iC = index(C)
     w1 = a + b
     w2 = a + c
     dA = dims[A]
@@ -202,20 +203,21 @@ def link_lines(v0, v1, v2, dims, ijk, order, row_start, row_b, slab_row, last, n
             base = (k1 - k1_lo) * n2 - k2_lo
             for ee in range(e_hi - e_lo):
                 e = e_lo + ee if sC > 0 else e_hi - 1 - ee
-                y = order[e]
-                uc = sC * ijk[y, C]
+                y = order[index(e)]
+                iy = index(y)
+                uc = sC * ijk[iy, iC]
                 g2 = c * ua - a * uc
                 k2 = g2 // w2
                 r2 = g2 - k2 * w2
-                line = base + k2
+                line = index(base + k2)
                 p = last[line]
-                prv[y] = p
-                nxt[y] = -1
+                prv[iy] = p
+                nxt[iy] = -1
                 if p >= 0:
-                    nxt[p] = y
+                    nxt[index(p)] = y
                 last[line] = y
-                rem[y, 0] = r1
-                rem[y, 1] = r2
+                rem[iy, 0] = r1
+                rem[iy, 1] = r2
 
 
 @kernel(inline="always")
@@ -254,14 +256,15 @@ def _move_rem(code, forward, r1, r2, a, b, c):
 @kernel(inline="always")
 def _resolve(x, forward, v0, v1, v2, link, rem, ijk, nq, crease, nb_start, nb_ids, A, B, C, a, b, c, sB, sC):
     # I(x, v) from the links of x's line (see the module docstring).
-    x0 = np.int64(ijk[x, 0])
-    x1 = np.int64(ijk[x, 1])
-    x2 = np.int64(ijk[x, 2])
-    n0 = np.int64(nq[x, 0])
-    n1 = np.int64(nq[x, 1])
-    n2 = np.int64(nq[x, 2])
-    threshold = 0 if crease[x] else -NORMAL_SCALE
-    y = link[x]
+    ix = index(x)
+    x0 = np.int64(ijk[ix, 0])
+    x1 = np.int64(ijk[ix, 1])
+    x2 = np.int64(ijk[ix, 2])
+    n0 = np.int64(nq[ix, 0])
+    n1 = np.int64(nq[ix, 1])
+    n2 = np.int64(nq[ix, 2])
+    threshold = 0 if crease[ix] else -NORMAL_SCALE
+    y = link[ix]
     # Near x, walk the line cell by cell: a cell of a line can lie up to
     # about a voxel off the continuous line, so near a crease or a wall's edge
     # the line may slip out behind x's tangent plane through a cell next to x,
@@ -269,8 +272,8 @@ def _resolve(x, forward, v0, v1, v2, link, rem, ijk, nq, crease, nb_start, nb_id
     # first empty cell behind the plane sends the line to the neighbour of x
     # that blocks it, if one faces it.  Near = within one cell (26-neighbour)
     # of x or of the last own-surface voxel passed.
-    r1 = np.int64(rem[x, 0])
-    r2 = np.int64(rem[x, 1])
+    r1 = np.int64(rem[ix, 0])
+    r2 = np.int64(rem[ix, 1])
     searched = False
     # In the line's frame (u = s * p: A, B, C with v's signs), where a step
     # is +-1 on one axis (or +-(B - C)).  nA, nB, nC: x's normal in that frame.
@@ -286,7 +289,7 @@ def _resolve(x, forward, v0, v1, v2, link, rem, ijk, nq, crease, nb_start, nb_id
     # blocking neighbour: a voxel with no neighbour in its list (most of a
     # flat surface, see neighbour_lists) gets the chase's answer either way,
     # so it skips the walk.
-    near = nb_start[x + 1] > nb_start[x] and 2 * ((a + b) * abs(nB) + (a + c) * abs(nC)) > -threshold * a
+    near = nb_start[index(x + 1)] > nb_start[ix] and 2 * ((a + b) * abs(nB) + (a + c) * abs(nC)) > -threshold * a
     g = 1 if forward else -1
     dA = 0
     dB = 0
@@ -312,7 +315,7 @@ def _resolve(x, forward, v0, v1, v2, link, rem, ijk, nq, crease, nb_start, nb_id
         if y >= 0 and dA == yA and dB == yB and dC == yC:
             if not own_surface(y, v0, v1, v2, n0, n1, n2, x0, x1, x2, ijk, nq):
                 return y
-            y = link[y]
+            y = link[index(y)]
             yA, yB, yC = _frame_offset(y, ijk, x0, x1, x2, A, B, C, sB, sC)
             pA = dA
             pB = dB
@@ -325,7 +328,7 @@ def _resolve(x, forward, v0, v1, v2, link, rem, ijk, nq, crease, nb_start, nb_id
     while y >= 0:
         if not own_surface(y, v0, v1, v2, n0, n1, n2, x0, x1, x2, ijk, nq):
             return y
-        y = link[y]
+        y = link[index(y)]
     return MISS
 
 
@@ -334,9 +337,10 @@ def _frame_offset(y, ijk, x0, x1, x2, A, B, C, sB, sC):
     # ijk[y] - x in the line's frame (0s for y < 0: never compared then)
     if y < 0:
         return np.int64(0), np.int64(0), np.int64(0)
-    e0 = np.int64(ijk[y, 0]) - x0
-    e1 = np.int64(ijk[y, 1]) - x1
-    e2 = np.int64(ijk[y, 2]) - x2
+    iy = index(y)
+    e0 = np.int64(ijk[iy, 0]) - x0
+    e1 = np.int64(ijk[iy, 1]) - x1
+    e2 = np.int64(ijk[iy, 2]) - x2
     tA = e0 if A == 0 else (e1 if A == 1 else e2)
     tB = sB * (e0 if B == 0 else (e1 if B == 1 else e2))
     tC = sC * (e0 if C == 0 else (e1 if C == 1 else e2))
@@ -421,7 +425,8 @@ def pair_counts(nq, offsets, pairs, p0, p1):
         cp = 0
         cm = 0
         for x in range(n):
-            dot = v0 * nq[x, 0] + v1 * nq[x, 1] + v2 * nq[x, 2]
+            ix = index(x)
+            dot = v0 * nq[ix, 0] + v1 * nq[ix, 1] + v2 * nq[ix, 2]
             if dot > 0:
                 cp += 1
             elif dot < 0:
@@ -469,16 +474,17 @@ def trace_pairs(nb_start, nb_ids, dims, ijk, nq, crease, offsets, pairs, p0, p1,
             link_lines(v0, v1, v2, dims, ijk, order[A], row_start[A], row_b[A], slab_row[A], last, nxt, prv, rem)
             pos = starts[j]
             for x in range(n):
-                dot = v0 * nq[x, 0] + v1 * nq[x, 1] + v2 * nq[x, 2]
+                ix = index(x)
+                dot = v0 * nq[ix, 0] + v1 * nq[ix, 1] + v2 * nq[ix, 2]
                 if dot > 0:
                     h = _resolve(x, True, v0, v1, v2, nxt, rem, ijk, nq, crease, nb_start, nb_ids, A, B, C,
                                  a, b, c, sB, sC)
-                    entries[pos] = h
+                    entries[index(pos)] = h
                     pos += 1
                 elif dot < 0:
                     h = _resolve(x, False, -v0, -v1, -v2, prv, rem, ijk, nq, crease, nb_start, nb_ids, A, B, C,
                                  a, b, c, sB, sC)
-                    entries[pos] = h
+                    entries[index(pos)] = h
                     pos += 1
     return entries
 
@@ -549,9 +555,11 @@ def voxel_major(entries, starts, nq, offsets, pairs, p0, p1, chunk, threads):
                 fill[x - xb] = row_start[x]
             for j in range(m):
                 for x in range(xb, xe):
-                    if vv[j, 0] * nq[x, 0] + vv[j, 1] * nq[x, 1] + vv[j, 2] * nq[x, 2] != 0:
-                        rows[fill[x - xb]] = entries[pos[j]]
-                        fill[x - xb] += 1
+                    ix = index(x)
+                    if vv[j, 0] * nq[ix, 0] + vv[j, 1] * nq[ix, 1] + vv[j, 2] * nq[ix, 2] != 0:
+                        f = index(x - xb)
+                        rows[index(fill[f])] = entries[index(pos[j])]
+                        fill[f] += 1
                         pos[j] += 1
     n_chunks = (total + chunk - 1) // chunk
     heads = np.empty((n_chunks, 2), np.int64)

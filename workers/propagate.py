@@ -19,7 +19,7 @@ import numpy as np
 from numba import prange
 
 from workers.buried import PARTIAL, SEALED, is_back
-from workers.jit import kernel
+from workers.jit import index, kernel
 from workers.lines import MISS
 
 
@@ -70,7 +70,8 @@ def _add_hit(a0, a1, a2, w, y, b, background):
     # the running sum plus w B(y): the background for a line that left the
     # grid (MISS), nothing for other negative ids (padding)
     if y >= 0:
-        return a0 + w * b[y, 0], a1 + w * b[y, 1], a2 + w * b[y, 2]
+        u = index(y)  # unsigned: no negative-index fix-up (workers.jit.index)
+        return a0 + w * b[u, 0], a1 + w * b[u, 1], a2 + w * b[u, 2]
     if y == MISS:
         return a0 + w * background[0], a1 + w * background[1], a2 + w * background[2]
     return a0, a1, a2
@@ -85,8 +86,10 @@ def _escapes(x, y, s0, s1, s2, nq, ijk):
     # contact with x's surface (workers.buried)
     if y < 0 or is_back(s0, s1, s2, nq, y):
         return False
-    return (abs(ijk[y, 0] - ijk[x, 0]) > 1 or abs(ijk[y, 1] - ijk[x, 1]) > 1
-            or abs(ijk[y, 2] - ijk[x, 2]) > 1)
+    iy = index(y)
+    ix = index(x)
+    return (abs(ijk[iy, 0] - ijk[ix, 0]) > 1 or abs(ijk[iy, 1] - ijk[ix, 1]) > 1
+            or abs(ijk[iy, 2] - ijk[ix, 2]) > 1)
 
 
 @kernel(inline="always")
@@ -250,18 +253,20 @@ def gather_chunk(rows, count, x0, skip, vv, ww, nq, ijk, b, background, buried, 
     have = False
     width = 0
     while k < count:
-        n0 = np.int64(nq[x, 0])
-        n1 = np.int64(nq[x, 1])
-        n2 = np.int64(nq[x, 2])
+        ix = index(x)
+        n0 = np.int64(nq[ix, 0])
+        n1 = np.int64(nq[ix, 1])
+        n2 = np.int64(nq[ix, 2])
         if not have or n0 != p0 or n1 != p1 or n2 != p2:
             # x has an entry for pair i unless v is tangent to it (v . n = 0):
             # I(x, v) for v . n > 0, I(x, -v) for v . n < 0
             width = 0
             for i in range(m):
-                dot = vv[i, 0] * n0 + vv[i, 1] * n1 + vv[i, 2] * n2
+                ii = index(i)
+                dot = vv[ii, 0] * n0 + vv[ii, 1] * n1 + vv[ii, 2] * n2
                 if dot != 0:
-                    wbuf[width] = dot * (ww[i, 0] if dot > 0 else ww[i, 1])
-                    ibuf[width] = i if dot > 0 else -1 - i
+                    wbuf[index(width)] = dot * (ww[ii, 0] if dot > 0 else ww[ii, 1])
+                    ibuf[index(width)] = i if dot > 0 else -1 - i
                     width += 1
             p0, p1, p2, have = n0, n1, n2, True
         # the part of x's row in this chunk: past the entries of the previous
@@ -272,12 +277,12 @@ def gather_chunk(rows, count, x0, skip, vv, ww, nq, ijk, b, background, buried, 
         a0 = 0.0
         a1 = 0.0
         a2 = 0.0
-        if buried[x] == SEALED:
+        if buried[ix] == SEALED:
             # deep inside a solid: every line sees x itself (workers.buried),
             # so the row's entries are not even read
             for j in range(j0, j1):
                 own[x] += wbuf[j]
-        elif buried[x] == PARTIAL:
+        elif buried[ix] == PARTIAL:
             # at a solid's foot: only the lines that escape keep their hits;
             # an entry's direction is its pair's v (ibuf >= 0) or -v
             for j in range(j0, j1):
@@ -290,12 +295,15 @@ def gather_chunk(rows, count, x0, skip, vv, ww, nq, ijk, b, background, buried, 
                 else:
                     own[x] += wbuf[j]
         else:
-            for j in range(j0, j1):
-                a0, a1, a2 = _add_hit(a0, a1, a2, wbuf[j], rows[k + j - j0], b, background)
+            # unsigned indices (workers.jit.index): this loop runs once per
+            # entry of the store every sweep
+            base = index(k - j0)
+            for j in range(index(j0), index(j1)):
+                a0, a1, a2 = _add_hit(a0, a1, a2, wbuf[j], rows[base + j], b, background)
         k += j1 - j0
-        acc[x, 0] += a0
-        acc[x, 1] += a1
-        acc[x, 2] += a2
+        acc[ix, 0] += a0
+        acc[ix, 1] += a1
+        acc[ix, 2] += a2
         x += 1
 
 
