@@ -181,8 +181,9 @@ def back_weight_lines(rows, nq, offsets, pairs, p0, p1, solid_angle):
     for x in prange(n):
         c = 0
         for p in range(p0, p1):
-            d = pairs[p, 0]
-            if offsets[d, 0] * np.int64(nq[x, 0]) + offsets[d, 1] * np.int64(nq[x, 1]) + offsets[d, 2] * np.int64(nq[x, 2]) != 0:
+            d = index(pairs[index(p), 0])
+            ix = index(x)
+            if offsets[d, 0] * np.int64(nq[ix, 0]) + offsets[d, 1] * np.int64(nq[ix, 1]) + offsets[d, 2] * np.int64(nq[ix, 2]) != 0:
                 c += 1
         count[x] = c
     start = np.zeros(n + 1, np.int64)
@@ -196,7 +197,7 @@ def back_weight_lines(rows, nq, offsets, pairs, p0, p1, solid_angle):
         k = start[x]
         total = 0.0
         for p in range(p0, p1):
-            d = pairs[p, 0]
+            d = index(pairs[index(p), 0])
             v0 = np.int64(offsets[d, 0])
             v1 = np.int64(offsets[d, 1])
             v2 = np.int64(offsets[d, 2])
@@ -205,7 +206,7 @@ def back_weight_lines(rows, nq, offsets, pairs, p0, p1, solid_angle):
                 continue
             y = rows[index(k)]
             if dot < 0:  # the entry is I(x, -v)
-                d = pairs[p, 1]
+                d = index(pairs[index(p), 1])
                 v0 = -v0
                 v1 = -v1
                 v2 = -v2

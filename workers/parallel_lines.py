@@ -526,11 +526,13 @@ def voxel_major(entries, starts, nq, offsets, pairs, p0, p1, chunk, threads):
     for t in prange(threads):
         for x in range(bounds[t], bounds[t + 1]):
             c = 0
+            ix = index(x)
             for j in range(m):
-                if vv[j, 0] * nq[x, 0] + vv[j, 1] * nq[x, 1] + vv[j, 2] * nq[x, 2] != 0:
-                    per_range[t, j] += 1
+                ij = index(j)
+                if vv[ij, 0] * nq[ix, 0] + vv[ij, 1] * nq[ix, 1] + vv[ij, 2] * nq[ix, 2] != 0:
+                    per_range[t, ij] += 1
                     c += 1
-            per_voxel[x] = c
+            per_voxel[ix] = c
     row_start = np.zeros(n + 1, np.int64)
     for x in range(n):
         row_start[x + 1] = row_start[x] + per_voxel[x]
@@ -554,13 +556,14 @@ def voxel_major(entries, starts, nq, offsets, pairs, p0, p1, chunk, threads):
             for x in range(xb, xe):
                 fill[x - xb] = row_start[x]
             for j in range(m):
+                ij = index(j)
                 for x in range(xb, xe):
                     ix = index(x)
-                    if vv[j, 0] * nq[ix, 0] + vv[j, 1] * nq[ix, 1] + vv[j, 2] * nq[ix, 2] != 0:
+                    if vv[ij, 0] * nq[ix, 0] + vv[ij, 1] * nq[ix, 1] + vv[ij, 2] * nq[ix, 2] != 0:
                         f = index(x - xb)
-                        rows[index(fill[f])] = entries[index(pos[j])]
+                        rows[index(fill[f])] = entries[index(pos[ij])]
                         fill[f] += 1
-                        pos[j] += 1
+                        pos[ij] += 1
     n_chunks = (total + chunk - 1) // chunk
     heads = np.empty((n_chunks, 2), np.int64)
     for c in range(n_chunks):
