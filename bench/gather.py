@@ -50,14 +50,13 @@ def main(job_dir, chunks, rounds):
     if codec is None:
         raise click.UsageError(f"{job_dir}: visibility/lines is not stored with Blosc alone")
     pps, chunk = vis.pairs_per_shard, lines.chunks[1]
-    shards = [(s * pps, min(len(vis.pairs), (s + 1) * pps)) for s in range(vis.shards_total)]
-    totals = [int(vis.counts[p0:p1].sum()) for p0, p1 in shards]
-    work = [(s, k, min(chunk, totals[s] - k * chunk)) for s in range(len(shards)) for k in range(-(-totals[s] // chunk))]
+    shards, work = stages.line_chunks(vis, chunk)
+    total_entries = sum(n_k for _, _, n_k in work)
     pick = [work[i] for i in np.linspace(0, len(work) - 1, min(chunks, len(work))).astype(int)]
     folder = job.store_path / "visibility" / "lines" / "c"
     print(f"machine: {platform.processor() or platform.machine()}, {len(os.sched_getaffinity(0))} cores, "
           f"python {platform.python_version()}")
-    print(f"job {job_dir}: N = {vox.n:,}, {sum(totals):,} entries in {len(work)} chunks of {chunk:,}; "
+    print(f"job {job_dir}: N = {vox.n:,}, {total_entries:,} entries in {len(work)} chunks of {chunk:,}; "
           f"sampled {len(pick)} chunks, one thread")
 
     nq = vox.nq.astype(np.int16)
@@ -110,7 +109,7 @@ def main(job_dir, chunks, rounds):
     for prec in ("float64", "float32"):
         per = ns["read"] + ns["decode"] + ns[f"gather {prec}"]
         print(f"sum with B {prec}: {per:.2f} ns / entry; a sweep over {cores} cores: about "
-              f"{per * sum(totals) / cores / 1e9:.1f} s")
+              f"{per * total_entries / cores / 1e9:.1f} s")
 
 
 if __name__ == "__main__":

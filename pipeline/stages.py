@@ -953,19 +953,24 @@ def _blosc_for(arr):
     return Blosc()  # Blosc frames carry their own codec, level and shuffle
 
 
+def line_chunks(vis: Visibility, chunk: int):
+    """The parallel store's shards ``[(p0, p1)]`` (pair ranges) and every chunk in write order ``[(shard, k, entries)]``."""
+    pps = vis.pairs_per_shard
+    shards = [(s * pps, min(len(vis.pairs), (s + 1) * pps)) for s in range(vis.shards_total)]
+    totals = [int(vis.counts[p0:p1].sum()) for p0, p1 in shards]
+    work = [(s, k, min(chunk, totals[s] - k * chunk)) for s in range(len(shards)) for k in range(-(-totals[s] // chunk))]
+    return shards, work
+
+
 def _lines_sweep(job, vox, vis, wdir, scale, emit, rho, background, buried):
     """One Jacobi sweep over the parallel store, chunk by chunk in write order: ``sweep(b) -> b_new``."""
     from workers.propagate import finish_jacobi, gather_chunk, pair_weights
 
     lines = job.open_store()["visibility/lines"]
     pps = vis.pairs_per_shard
-    n_pairs = len(vis.pairs)
     chunk = lines.chunks[1]
-    shards = [(s * pps, min(n_pairs, (s + 1) * pps)) for s in range(vis.shards_total)]
-    totals = [int(vis.counts[p0:p1].sum()) for p0, p1 in shards]
+    shards, work = line_chunks(vis, chunk)
     weights = [pair_weights(vis.pairs, p0, p1, vis.offsets, wdir) for p0, p1 in shards]
-    # every chunk of the store in write order: (shard, chunk, entries in it)
-    work = [(s, k, min(chunk, totals[s] - k * chunk)) for s in range(len(shards)) for k in range(-(-totals[s] // chunk))]
     threads = max(1, min(os.cpu_count() or 1, len(work)))
     folder = job.store_path / "visibility" / "lines" / "c"
     codec = _blosc_for(lines)

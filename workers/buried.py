@@ -180,9 +180,9 @@ def back_weight_lines(rows, nq, offsets, pairs, p0, p1, solid_angle):
     count = np.zeros(n, np.int64)
     for x in prange(n):
         c = 0
+        ix = index(x)
         for p in range(p0, p1):
             d = index(pairs[index(p), 0])
-            ix = index(x)
             if offsets[d, 0] * np.int64(nq[ix, 0]) + offsets[d, 1] * np.int64(nq[ix, 1]) + offsets[d, 2] * np.int64(nq[ix, 2]) != 0:
                 c += 1
         count[x] = c

@@ -123,6 +123,14 @@ def _blocking_neighbour(children, depth, dims, nq, x, x0, x1, x2, v0, v1, v2):
 
 
 @kernel(inline="always")
+def voxel_at(x, ijk, nq):
+    """``(x0, x1, x2, n0, n1, n2)`` int64: voxel x's cell and integer normal, where its lines start."""
+    ix = index(x)  # x >= 0: unsigned, no negative-index fix-up (workers.jit.index)
+    return (np.int64(ijk[ix, 0]), np.int64(ijk[ix, 1]), np.int64(ijk[ix, 2]),
+            np.int64(nq[ix, 0]), np.int64(nq[ix, 1]), np.int64(nq[ix, 2]))
+
+
+@kernel(inline="always")
 def own_surface(y, v0, v1, v2, n0, n1, n2, x0, x1, x2, ijk, nq):
     """True when a line from x (centre x0..x2, integer normal n0..n2) along v passes through voxel y.
 
@@ -162,12 +170,7 @@ def first_hit(children, depth, dims, ijk, nq, crease, x, v0, v1, v2):
     -------
     int : voxel id, or MISS.
     """
-    x0 = np.int64(ijk[x, 0])
-    x1 = np.int64(ijk[x, 1])
-    x2 = np.int64(ijk[x, 2])
-    n0 = np.int64(nq[x, 0])
-    n1 = np.int64(nq[x, 1])
-    n2 = np.int64(nq[x, 2])
+    x0, x1, x2, n0, n1, n2 = voxel_at(x, ijk, nq)
     m0 = x0
     m1 = x1
     m2 = x2

@@ -51,7 +51,7 @@ import numpy as np
 from numba import prange
 
 from workers.jit import index, kernel
-from workers.lines import MISS, NORMAL_SCALE, own_surface
+from workers.lines import MISS, NORMAL_SCALE, own_surface, voxel_at
 from workers.octree import EMPTY, locate
 
 
@@ -257,12 +257,7 @@ def _move_rem(code, forward, r1, r2, a, b, c):
 def _resolve(x, forward, v0, v1, v2, link, rem, ijk, nq, crease, nb_start, nb_ids, A, B, C, a, b, c, sB, sC):
     # I(x, v) from the links of x's line (see the module docstring).
     ix = index(x)
-    x0 = np.int64(ijk[ix, 0])
-    x1 = np.int64(ijk[ix, 1])
-    x2 = np.int64(ijk[ix, 2])
-    n0 = np.int64(nq[ix, 0])
-    n1 = np.int64(nq[ix, 1])
-    n2 = np.int64(nq[ix, 2])
+    x0, x1, x2, n0, n1, n2 = voxel_at(x, ijk, nq)
     threshold = 0 if crease[ix] else -NORMAL_SCALE
     y = link[ix]
     # Near x, walk the line cell by cell: a cell of a line can lie up to

@@ -1,0 +1,79 @@
+"""Where a parallel-lines visibility task spends its time, part by part, on one thread.
+
+Takes a finished parallel-lines job (its inputs: voxels, octree, directions)
+and runs the four kernels of ``pipeline.stages.lines_task`` on shards of 17
+direction pairs, three for each dominant axis (at 10%, 50% and 90% of that
+axis's pairs), without writing anything: ``pair_counts``, ``trace_pairs``
+(linking and resolving), ``voxel_major`` and ``back_weight_lines``.  The
+first shard only warms the kernels up.  To compare two versions of the code,
+run it with ``PYTHONPATH`` set to a ``git worktree`` of the other one, in
+turns::
+
+    python bench/trace.py JOBDIR [--threads 1] [--rounds 1]
+
+Prints seconds and nanoseconds per entry (times threads: CPU) of each part.
+"""
+
+import os
+import platform
+import time
+
+import click
+import numpy as np
+import zarr
+
+from pipeline import stages
+from workers import jit, parallel_lines as pl
+from workers.buried import back_weight_lines
+
+
+@click.command()
+@click.argument("job_dir", type=click.Path(exists=True, file_okay=False))
+@click.option("--threads", default=1, show_default=True, help="numba threads of the kernels")
+@click.option("--rounds", default=1, show_default=True, help="times over the 9 shards")
+def main(job_dir, threads, rounds):
+    threads = jit.set_threads(threads)
+    store = os.path.join(job_dir, "store.zarr")
+    group = zarr.open_group(store, mode="r")
+    if "visibility/lines" not in group:
+        raise click.UsageError(f"{job_dir}: not a parallel-lines job")
+    key = group["visibility/lines"].attrs["key"]
+    nb, dims, ijk, nq, crease, offsets, pairs, layout, solid = stages._lines_inputs(store, key)
+    axis = np.array([pl.line_frame(*offsets[pairs[j, 0]].astype(np.int64))[0] for j in range(len(pairs))])
+    shards = []
+    for a in range(3):
+        js = np.flatnonzero(axis == a)
+        if len(js) > 20:
+            shards += [int(js[int(q * (len(js) - 20))]) for q in (0.1, 0.5, 0.9)]
+    print(f"machine: {platform.processor() or platform.machine()}, {len(os.sched_getaffinity(0))} cores, "
+          f"python {platform.python_version()}; {threads} thread(s)")
+    print(f"job {job_dir}: N = {len(ijk):,}, {len(pairs)} pairs; {len(shards)} shards of 17 pairs, "
+          f"3 per dominant axis, {rounds} round(s)")
+    t = dict.fromkeys(["pair_counts", "trace_pairs", "voxel_major", "back_weight_lines"], 0.0)
+    entries = 0
+    for r in range(rounds + 1):  # round 0 warms up on the first shard only
+        for p0 in shards[:1] if r == 0 else shards:
+            p1 = p0 + 17
+            t0 = time.perf_counter()
+            counts = pl.pair_counts(nq, offsets, pairs, p0, p1)
+            starts, total = pl.stream_starts(counts)
+            t1 = time.perf_counter()
+            streams = pl.trace_pairs(*nb, dims, ijk, nq, crease, offsets, pairs, p0, p1, *layout, starts, total, threads)
+            t2 = time.perf_counter()
+            rows, _ = pl.voxel_major(streams, starts, nq, offsets, pairs, p0, p1, 1 << 22, threads)
+            t3 = time.perf_counter()
+            back_weight_lines(rows, nq, offsets, pairs, p0, p1, solid)
+            t4 = time.perf_counter()
+            if r:
+                for name, dt in zip(t, (t1 - t0, t2 - t1, t3 - t2, t4 - t3)):
+                    t[name] += dt
+                entries += total
+    print(f"{'part':<18} {'s':>8} {'ns / entry (CPU)':>17}")
+    for name, v in t.items():
+        print(f"{name:<18} {v:8.3f} {v / entries * 1e9 * threads:17.1f}")
+    whole = sum(t.values())
+    print(f"{'all':<18} {whole:8.3f} {whole / entries * 1e9 * threads:17.1f}   ({entries:,} entries)")
+
+
+if __name__ == "__main__":
+    main()
