@@ -4,7 +4,7 @@ Takes a finished parallel-lines job (its inputs: voxels, octree, directions)
 and runs the four kernels of ``pipeline.stages.lines_task`` on shards of 17
 direction pairs, three for each dominant axis (at 10%, 50% and 90% of that
 axis's pairs), without writing anything: ``pair_counts``, ``trace_pairs``
-(linking and resolving), ``voxel_major`` and ``back_weight_lines``.  The
+(linking and resolving) and ``voxel_major`` (rows and back-hit weights).  The
 first shard only warms the kernels up.  To compare two versions of the code,
 run it with ``PYTHONPATH`` set to a ``git worktree`` of the other one, in
 turns::
@@ -24,7 +24,6 @@ import zarr
 
 from pipeline import stages
 from workers import jit, parallel_lines as pl
-from workers.buried import back_weight_lines
 
 
 @click.command()
@@ -49,7 +48,7 @@ def main(job_dir, threads, rounds):
           f"python {platform.python_version()}; {threads} thread(s)")
     print(f"job {job_dir}: N = {len(ijk):,}, {len(pairs)} pairs; {len(shards)} shards of 17 pairs, "
           f"3 per dominant axis, {rounds} round(s)")
-    t = dict.fromkeys(["pair_counts", "trace_pairs", "voxel_major", "back_weight_lines"], 0.0)
+    t = dict.fromkeys(["pair_counts", "trace_pairs", "voxel_major"], 0.0)
     entries = 0
     for r in range(rounds + 1):  # round 0 warms up on the first shard only
         for p0 in shards[:1] if r == 0 else shards:
@@ -60,12 +59,10 @@ def main(job_dir, threads, rounds):
             t1 = time.perf_counter()
             streams = pl.trace_pairs(*nb, dims, ijk, nq, crease, offsets, pairs, p0, p1, *layout, starts, total, threads)
             t2 = time.perf_counter()
-            rows, _ = pl.voxel_major(streams, starts, nq, offsets, pairs, p0, p1, 1 << 22, threads)
+            pl.voxel_major(streams, starts, nq, offsets, pairs, p0, p1, 1 << 22, threads, solid)
             t3 = time.perf_counter()
-            back_weight_lines(rows, nq, offsets, pairs, p0, p1, solid)
-            t4 = time.perf_counter()
             if r:
-                for name, dt in zip(t, (t1 - t0, t2 - t1, t3 - t2, t4 - t3)):
+                for name, dt in zip(t, (t1 - t0, t2 - t1, t3 - t2)):
                     t[name] += dt
                 entries += total
     print(f"{'part':<18} {'s':>8} {'ns / entry (CPU)':>17}")

@@ -40,7 +40,7 @@ from workers.octree import build_octree, depth_for, morton_order
 from workers.accelerate import anderson_mix, extrapolate, ratio_bounds, remaining_error
 from workers.propagate import direction_weights, gauss_seidel_rows, jacobi_rows, weight_scales
 from workers.sphere import direction_solid_angles, discrete_sphere
-from workers.buried import back_weight_lines, back_weight_rows, buried_voxels
+from workers.buried import back_weight_rows, buried_voxels
 from workers.visibility import front_counts, trace_rows
 from workers.voxelize import outline_edges, voxelize
 
@@ -539,8 +539,12 @@ def parallel_visibility_stage(config: JobConfig, job: JobDir, vox: Voxels, clien
         heads = np.asarray(group["visibility/line_heads"][...], np.int64)
         back_arr = group["visibility/back_weight"]
         back = np.zeros(vox.n)
-        for s in range(n_shards):  # one shard's row at a time: S x N floats would not fit at scale
-            back += back_arr[s, : vox.n]
+        # S x N floats would not fit at scale: 16 shards' rows at a time (zarr
+        # decodes a block's chunks side by side: 1.8 s against 3.0 s one row at
+        # a time at the paper's scale), added one by one in shard order
+        for s0 in range(0, n_shards, 16):
+            for row in back_arr[s0 : s0 + 16, : vox.n]:
+                back += row
         return Visibility(key, width, offsets, solid, computed == 0, n_shards, computed, "parallel", pairs, counts, pps,
                           heads, _buried(job, vox, offsets, solid, back))
 
@@ -614,9 +618,8 @@ def lines_task(store_path, marker_dir, key, shard, p0, p1, threads=None):
     entries = trace_pairs(*neighbours, dims, ijk, nq, crease, offsets, pairs, p0, p1, *layout, starts, total, threads)
     lines = zarr.open_array(store_path, path="visibility/lines", mode="r+")
     chunk = lines.chunks[1]
-    rows, heads = voxel_major(entries, starts, nq, offsets, pairs, p0, p1, chunk, threads)
+    rows, heads, back = voxel_major(entries, starts, nq, offsets, pairs, p0, p1, chunk, threads, solid)
     del entries
-    back = back_weight_lines(rows, nq, offsets, pairs, p0, p1, solid)
     t1 = time.perf_counter()
     if lines.attrs.get("key") != key:
         raise RuntimeError(f"{store_path}: visibility store was replaced while shard {shard} ran")

@@ -21,7 +21,7 @@ from workers.parallel_lines import (
     trace_pairs,
     voxel_major,
 )
-from workers.buried import back_weight_lines, back_weight_rows
+from workers.buried import back_weight_rows
 from workers.propagate import direction_weights, finish_jacobi, gather_chunk, jacobi_rows, pair_weights, weight_scales
 from workers.sphere import discrete_sphere
 from workers.visibility import front_counts
@@ -234,8 +234,8 @@ def test_chunk_gather_equals_the_row_sweep():
             c = pair_counts(nq, offsets, pairs, p0, p1)
             st, total = stream_starts(c)
             streams = entries[starts[p0] : starts[p0] + total]
-            stored, heads = voxel_major(streams, st, nq, offsets, pairs, p0, p1, chunk, 2)
-            backs.append(back_weight_lines(stored, nq, offsets, pairs, p0, p1, solid))
+            stored, heads, shard_back = voxel_major(streams, st, nq, offsets, pairs, p0, p1, chunk, 2, solid)
+            backs.append(shard_back)
             vv, ww = pair_weights(pairs, p0, p1, offsets, wdir)
             for k in range(len(heads)):
                 part = stored[k * chunk : (k + 1) * chunk]
@@ -258,13 +258,14 @@ def test_chunk_gather_equals_the_row_sweep():
 
 def test_voxel_major_is_each_voxels_row_in_pair_order():
     ijk, nq, crease, ids = random_scene(6)
-    offsets, _ = discrete_sphere(5)
+    offsets, solid = discrete_sphere(5)
     pairs, counts, entries, got = trace_all(ijk, nq, crease, ids.shape, offsets)
     starts, total = stream_starts(counts)
     chunk = 53
-    stored, heads = voxel_major(entries, starts, nq, offsets, pairs, 0, len(pairs), chunk, 3)
-    one = voxel_major(entries, starts, nq, offsets, pairs, 0, len(pairs), chunk, 1)
-    assert np.array_equal(one[0], stored) and np.array_equal(one[1], heads)  # whatever the thread count
+    stored, heads, back = voxel_major(entries, starts, nq, offsets, pairs, 0, len(pairs), chunk, 3, solid)
+    one = voxel_major(entries, starts, nq, offsets, pairs, 0, len(pairs), chunk, 1, solid)
+    # whatever the thread count, bit for bit
+    assert np.array_equal(one[0], stored) and np.array_equal(one[1], heads) and np.array_equal(one[2], back)
     # restated: walk the voxels, and for each the pairs in order, taking the
     # next entry of that pair's v or -v stream
     dots = (nq.astype(np.int64) @ offsets[pairs[:, 0]].astype(np.int64).T).tolist()  # (N, P)

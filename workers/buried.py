@@ -77,8 +77,8 @@ against Mitsuba from 16.2% to 13.2% (edge and corner voxels 102% -> 72%);
 the surface means moved by 0.5% at most.
 
 Both visibility methods sum, per voxel, the weight of its back hits
-(:func:`back_weight_rows` for the walk's rows, :func:`back_weight_lines` for
-a parallel-lines shard) into ``visibility/back_weight``; the stage compares
+(:func:`back_weight_rows` for the walk's rows, and
+``workers.parallel_lines.voxel_major`` as it lays out a parallel-lines shard) into ``visibility/back_weight``; the stage compares
 it with the voxel's total weight and stores ``visibility/buried``.  Integer
 dot products decide a back hit, as in the visibility pass; the weights are
 float64 (cosine times solid angle).
@@ -109,8 +109,13 @@ def is_back(s0, s1, s2, nq, y):
 
 
 @kernel(inline="always")
-def _back_weight(v0, v1, v2, dot, nlen, solid, nq, y):
-    # cos(theta) * A(v) of the line v from x (dot = v . n_x, nlen = |n_x|) if it meets y from behind, else 0
+def back_hit_weight(v0, v1, v2, dot, nlen, solid, nq, y):
+    """``cos(theta) A(v)`` of the line v from x if it meets voxel y (MISS: never) from behind, else 0.
+
+    ``dot = v . n_x > 0`` and ``nlen = |n_x|``, ``solid = A(v)`` in sr; shared by
+    the walk's rows and ``workers.parallel_lines.voxel_major``, so both
+    methods add the very same floats.
+    """
     if not is_back(v0, v1, v2, nq, y):
         return 0.0
     return dot / (nlen * np.sqrt(np.float64(v0 * v0 + v1 * v1 + v2 * v2))) * solid
@@ -149,71 +154,9 @@ def back_weight_rows(hits, start, nq, offsets, solid_angle):
             if dot <= 0:
                 continue
             y = hits[r, col]
-            total += _back_weight(v0, v1, v2, dot, nlen, solid_angle[d], nq, y)
+            total += back_hit_weight(v0, v1, v2, dot, nlen, solid_angle[d], nq, y)
             col += 1
         out[r] = total
-    return out
-
-
-@kernel(parallel=True)
-def back_weight_lines(rows, nq, offsets, pairs, p0, p1, solid_angle):
-    """Back-hit weight of one parallel-lines shard (pairs ``p0 .. p1-1``), all voxels.
-
-    Parameters
-    ----------
-    rows : (E,) int32, the shard's voxel-major rows
-        (``workers.parallel_lines.voxel_major``): for each voxel in id order
-        its entries for the pairs with ``v . n != 0``, in pair order, I(x, v)
-        where ``v . n > 0`` and I(x, -v) where ``v . n < 0``
-    nq : (N, 3) int; offsets : (D, 3) int32; pairs : (P, 2) int32 sphere
-        indices of v and -v; solid_angle : (D,) float64 sr
-
-    Returns
-    -------
-    (N,) float64 : as :func:`back_weight_rows`, over this shard's pairs.
-
-    Voxel ranges run in parallel: each finds where its rows start from the
-    entry counts of the voxels before it.
-    """
-    n = nq.shape[0]
-    out = np.zeros(n)
-    count = np.zeros(n, np.int64)
-    for x in prange(n):
-        c = 0
-        ix = index(x)
-        for p in range(p0, p1):
-            d = index(pairs[index(p), 0])
-            if offsets[d, 0] * np.int64(nq[ix, 0]) + offsets[d, 1] * np.int64(nq[ix, 1]) + offsets[d, 2] * np.int64(nq[ix, 2]) != 0:
-                c += 1
-        count[x] = c
-    start = np.zeros(n + 1, np.int64)
-    for x in range(n):
-        start[x + 1] = start[x] + count[x]
-    for x in prange(n):
-        n0 = np.int64(nq[x, 0])
-        n1 = np.int64(nq[x, 1])
-        n2 = np.int64(nq[x, 2])
-        nlen = np.sqrt(np.float64(n0 * n0 + n1 * n1 + n2 * n2))
-        k = start[x]
-        total = 0.0
-        for p in range(p0, p1):
-            d = index(pairs[index(p), 0])
-            v0 = np.int64(offsets[d, 0])
-            v1 = np.int64(offsets[d, 1])
-            v2 = np.int64(offsets[d, 2])
-            dot = v0 * n0 + v1 * n1 + v2 * n2
-            if dot == 0:
-                continue
-            y = rows[index(k)]
-            if dot < 0:  # the entry is I(x, -v)
-                d = index(pairs[index(p), 1])
-                v0 = -v0
-                v1 = -v1
-                v2 = -v2
-                dot = -dot
-            total += _back_weight(v0, v1, v2, dot, nlen, solid_angle[d], nq, y)
-            k += 1
-        out[x] = total
     return out
 
 

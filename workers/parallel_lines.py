@@ -50,6 +50,7 @@ ids better than in deltas (2.35x against 1.72x on the pair streams).
 import numpy as np
 from numba import prange
 
+from workers.buried import back_hit_weight
 from workers.jit import index, kernel
 from workers.lines import MISS, NORMAL_SCALE, own_surface, voxel_at
 from workers.octree import EMPTY, locate
@@ -189,15 +190,43 @@ def link_lines(v0, v1, v2, dims, ijk, order, row_start, row_b, slab_row, last, n
     n2 = k2_hi - k2_lo + 1
     nlines = (k1_hi - k1_lo + 1) * n2
     last[:nlines] = -1
+    # The keys of every p_B and p_C of the current slab, kept up to date
+    # slab by slab (g1 and g2 grow by b and c) instead of one integer
+    # division per voxel: a 64-bit division costs more than the rest of a
+    # voxel's linking.  k1 - k1_lo and k2 - k2_lo stay >= 0.
+    key1 = np.empty(dB, np.int64)
+    rem1 = np.empty(dB, np.int64)
+    key2 = np.empty(dC, np.int64)
+    rem2 = np.empty(dC, np.int64)
+    for q in range(dB):
+        g = -a * sB * q
+        key1[q] = g // w1
+        rem1[q] = g - key1[q] * w1
+    for q in range(dC):
+        g = -a * sC * q
+        key2[q] = g // w2
+        rem2[q] = g - key2[q] * w2
     for ua in range(dA):
+        if ua > 0:
+            for q in range(dB):
+                r = rem1[q] + b
+                if r >= w1:
+                    r -= w1
+                    key1[q] += 1
+                rem1[q] = r
+            for q in range(dC):
+                r = rem2[q] + c
+                if r >= w2:
+                    r -= w2
+                    key2[q] += 1
+                rem2[q] = r
         r_lo = slab_row[ua]
         r_hi = slab_row[ua + 1]
         for rr in range(r_hi - r_lo):
             row = r_lo + rr if sB > 0 else r_hi - 1 - rr
-            ub = sB * row_b[row]
-            g1 = b * ua - a * ub
-            k1 = g1 // w1
-            r1 = g1 - k1 * w1
+            qb = index(row_b[row])
+            k1 = key1[qb]
+            r1 = rem1[qb]
             e_lo = row_start[row]
             e_hi = row_start[row + 1]
             base = (k1 - k1_lo) * n2 - k2_lo
@@ -205,10 +234,9 @@ def link_lines(v0, v1, v2, dims, ijk, order, row_start, row_b, slab_row, last, n
                 e = e_lo + ee if sC > 0 else e_hi - 1 - ee
                 y = order[index(e)]
                 iy = index(y)
-                uc = sC * ijk[iy, iC]
-                g2 = c * ua - a * uc
-                k2 = g2 // w2
-                r2 = g2 - k2 * w2
+                qc = index(ijk[iy, iC])
+                k2 = key2[qc]
+                r2 = rem2[qc]
                 line = index(base + k2)
                 p = last[line]
                 prv[iy] = p
@@ -258,7 +286,6 @@ def _resolve(x, forward, v0, v1, v2, link, rem, ijk, nq, crease, nb_start, nb_id
     # I(x, v) from the links of x's line (see the module docstring).
     ix = index(x)
     x0, x1, x2, n0, n1, n2 = voxel_at(x, ijk, nq)
-    threshold = 0 if crease[ix] else -NORMAL_SCALE
     y = link[ix]
     # Near x, walk the line cell by cell: a cell of a line can lie up to
     # about a voxel off the continuous line, so near a crease or a wall's edge
@@ -267,25 +294,51 @@ def _resolve(x, forward, v0, v1, v2, link, rem, ijk, nq, crease, nb_start, nb_id
     # first empty cell behind the plane sends the line to the neighbour of x
     # that blocks it, if one faces it.  Near = within one cell (26-neighbour)
     # of x or of the last own-surface voxel passed.
-    r1 = np.int64(rem[ix, 0])
-    r2 = np.int64(rem[ix, 1])
-    searched = False
-    # In the line's frame (u = s * p: A, B, C with v's signs), where a step
-    # is +-1 on one axis (or +-(B - C)).  nA, nB, nC: x's normal in that frame.
-    nA = n0 if A == 0 else (n1 if A == 1 else n2)
-    nB = sB * (n0 if B == 0 else (n1 if B == 1 else n2))
-    nC = sC * (n0 if C == 0 else (n1 if C == 1 else n2))
-    # Skip the walk when no cell of the line can be behind: a cell of x's line
-    # is less than 1 + b/a cells off the continuous line along B and 1 + c/a
-    # along C, and the continuous line only rises, so
-    # D . n > -((a + b) |n_B| + (a + c) |n_C|) / a.
     #
-    # The walk differs from the plain chase below only where it returns a
-    # blocking neighbour: a voxel with no neighbour in its list (most of a
-    # flat surface, see neighbour_lists) gets the chase's answer either way,
-    # so it skips the walk.
-    near = nb_start[index(x + 1)] > nb_start[ix] and 2 * ((a + b) * abs(nB) + (a + c) * abs(nC)) > -threshold * a
+    # The walk differs from the plain chase only where it returns a blocking
+    # neighbour: a voxel with no neighbour in its list (most of a flat
+    # surface, see neighbour_lists) gets the chase's answer either way, so
+    # it skips the walk.  So does a line none of whose cells can be behind.
+    walk = nb_start[index(x + 1)] > nb_start[ix]
+    beyond = False
+    # (set on every path: numba's parallel pass fails on names bound in one branch only)
+    threshold = r1 = r2 = nA = nB = nC = np.int64(0)
+    if walk:
+        threshold = np.int64(0 if crease[ix] else -NORMAL_SCALE)
+        r1 = np.int64(rem[ix, 0])
+        r2 = np.int64(rem[ix, 1])
+        # In the line's frame (u = s * p: A, B, C with v's signs), where a step
+        # is +-1 on one axis (or +-(B - C)).  nA, nB, nC: x's normal in that frame.
+        nA = n0 if A == 0 else (n1 if A == 1 else n2)
+        nB = sB * (n0 if B == 0 else (n1 if B == 1 else n2))
+        nC = sC * (n0 if C == 0 else (n1 if C == 1 else n2))
+        # A cell D (from x, in the frame) of x's line has the keys of x's:
+        # e1 = b D_A - a D_B lies in [-r1, a + b - 1 - r1] and e2 = c D_A -
+        # a D_C in [-r2, a + c - 1 - r2], so its height over the tangent plane is
+        #
+        #     a (D . n) = D_A (a n_A + b n_B + c n_C) - (e1 n_B + e2 n_C),
+        #
+        # whose first term is |v . n| per slab walked (D_A has the sign of
+        # v . n on the way the walk goes).  ``depth`` bounds a (-D . n) over
+        # the cells of the walk's first slab, where D_B only moves the walk's
+        # way (e1 <= 0 forward, >= 0 backward), and ``deeper`` over all later
+        # slabs; a cell is behind where 2 a (D . n) < a threshold.  (In the
+        # living room about two in five entries have neighbours listed, this
+        # test lets a little over half of those walk, and one walk in forty
+        # or fifty finds a blocker: the walk is the exception.)
+        vn = abs(a * nA + b * nB + c * nC)
+        if forward:
+            depth = -r1 * nB if nB < 0 else np.int64(0)
+        else:
+            depth = (a + b - 1 - r1) * nB if nB > 0 else np.int64(0)
+        e1 = (a + b - 1 - r1) * nB if nB > 0 else -r1 * nB
+        e2 = (a + c - 1 - r2) * nC if nC > 0 else -r2 * nC
+        beyond = 2 * (e1 + e2 - vn) > -threshold * a
+        walk = beyond or 2 * (depth + e2) > -threshold * a
+    if not walk:
+        return _chase(y, v0, v1, v2, n0, n1, n2, x0, x1, x2, link, ijk, nq)
     g = 1 if forward else -1
+    searched = False
     dA = 0
     dB = 0
     dC = 0
@@ -293,7 +346,7 @@ def _resolve(x, forward, v0, v1, v2, link, rem, ijk, nq, crease, nb_start, nb_id
     pB = 0
     pC = 0
     yA, yB, yC = _frame_offset(y, ijk, x0, x1, x2, A, B, C, sB, sC)
-    while near:
+    while True:
         code = _next_code(r1, r2, a, b, c, forward)
         r1, r2 = _move_rem(code, forward, r1, r2, a, b, c)
         if code == 0:
@@ -304,6 +357,8 @@ def _resolve(x, forward, v0, v1, v2, link, rem, ijk, nq, crease, nb_start, nb_id
             dB += g
             dC -= g
         else:
+            if not beyond:
+                break  # out of the first slab: no cell from here on is behind
             dA += g
         if abs(dA - pA) > 1 or abs(dB - pB) > 1 or abs(dC - pC) > 1:
             break
@@ -320,10 +375,18 @@ def _resolve(x, forward, v0, v1, v2, link, rem, ijk, nq, crease, nb_start, nb_id
             blocker = _facing_neighbour(x, v0, v1, v2, nb_start, nb_ids, nq)
             if blocker >= 0:
                 return blocker
+    return _chase(y, v0, v1, v2, n0, n1, n2, x0, x1, x2, link, ijk, nq)
+
+
+@kernel(inline="always")
+def _chase(y, v0, v1, v2, n0, n1, n2, x0, x1, x2, link, ijk, nq):
+    # The first voxel from y on (y included) along the links that is not on
+    # the own surface of x (cell x0..x2, normal n0..n2), MISS past the line's end.
     while y >= 0:
+        iy = index(y)
         if not own_surface(y, v0, v1, v2, n0, n1, n2, x0, x1, x2, ijk, nq):
             return y
-        y = link[index(y)]
+        y = link[iy]
     return MISS
 
 
@@ -492,14 +555,15 @@ def stream_starts(counts):
 
 
 @kernel(parallel=True)
-def voxel_major(entries, starts, nq, offsets, pairs, p0, p1, chunk, threads):
-    """The stored layout of a shard from the pair streams of :func:`trace_pairs`.
+def voxel_major(entries, starts, nq, offsets, pairs, p0, p1, chunk, threads, solid_angle):
+    """The stored layout of a shard from the pair streams of :func:`trace_pairs`, and its back-hit weights.
 
     Parameters
     ----------
     entries : (E,) int32, the streams; starts : (p1 - p0,) int64 from :func:`stream_starts`
     nq : (N, 3) int, offsets : (D, 3) int32, pairs : (P, 2) int32
     chunk : int, entries per stored chunk; threads : int, voxel ranges transposed in parallel
+    solid_angle : (D,) float64 sr, the directions' weights A(v)
 
     Returns
     -------
@@ -507,6 +571,11 @@ def voxel_major(entries, starts, nq, offsets, pairs, p0, p1, chunk, threads):
         ``p0 .. p1-1`` with ``v . nq_x != 0``, in pair order.
     heads : (ceil(E / chunk), 2) int64, for each chunk the voxel of its first
         entry and how many of that voxel's entries lie in earlier chunks.
+    back : (N,) float64, for each voxel the sum of ``cos(theta) A(v)`` over
+        this shard's lines that meet a surface from behind (``workers.buried``),
+        summed in pair order.  Taken while the entries pass through here on
+        their way into the rows: a pass of its own over the rows took about
+        twice as long as what it adds here (README, *The paper's experiment*).
     """
     n = nq.shape[0]
     m = p1 - p0
@@ -533,6 +602,7 @@ def voxel_major(entries, starts, nq, offsets, pairs, p0, p1, chunk, threads):
         row_start[x + 1] = row_start[x] + per_voxel[x]
     total = row_start[n]
     rows = np.empty(total, np.int32)
+    back = np.zeros(n)
     # Voxels in blocks whose rows fill about 1 MB, and in each block the
     # pairs one after the other: each pair's entries are read in a run and
     # written into rows that stay in cache (7% faster than running over the
@@ -546,19 +616,33 @@ def voxel_major(entries, starts, nq, offsets, pairs, p0, p1, chunk, threads):
             for u in range(t):
                 pos[j] += per_range[u, j]
         fill = np.empty(block, np.int64)
+        norm = np.empty(block)  # |n_x|
         for xb in range(bounds[t], bounds[t + 1], block):
             xe = min(xb + block, bounds[t + 1])
             for x in range(xb, xe):
                 fill[x - xb] = row_start[x]
+                n0 = np.int64(nq[x, 0])
+                n1 = np.int64(nq[x, 1])
+                n2 = np.int64(nq[x, 2])
+                norm[x - xb] = np.sqrt(np.float64(n0 * n0 + n1 * n1 + n2 * n2))
             for j in range(m):
                 ij = index(j)
+                w_plus = solid_angle[index(pairs[p0 + j, 0])]
+                w_minus = solid_angle[index(pairs[p0 + j, 1])]
                 for x in range(xb, xe):
                     ix = index(x)
-                    if vv[ij, 0] * nq[ix, 0] + vv[ij, 1] * nq[ix, 1] + vv[ij, 2] * nq[ix, 2] != 0:
+                    dot = vv[ij, 0] * nq[ix, 0] + vv[ij, 1] * nq[ix, 1] + vv[ij, 2] * nq[ix, 2]
+                    if dot != 0:
                         f = index(x - xb)
-                        rows[index(fill[f])] = entries[index(pos[ij])]
+                        y = entries[index(pos[ij])]
+                        rows[index(fill[f])] = y
                         fill[f] += 1
                         pos[ij] += 1
+                        # the entry is I(x, v) where v . n_x > 0, I(x, -v) where < 0
+                        if dot > 0:
+                            back[ix] += back_hit_weight(vv[ij, 0], vv[ij, 1], vv[ij, 2], dot, norm[f], w_plus, nq, y)
+                        else:
+                            back[ix] += back_hit_weight(-vv[ij, 0], -vv[ij, 1], -vv[ij, 2], -dot, norm[f], w_minus, nq, y)
     n_chunks = (total + chunk - 1) // chunk
     heads = np.empty((n_chunks, 2), np.int64)
     for c in range(n_chunks):
@@ -567,4 +651,4 @@ def voxel_major(entries, starts, nq, offsets, pairs, p0, p1, chunk, threads):
         x = np.searchsorted(row_start, c * chunk, side="right") - 1
         heads[c, 0] = x
         heads[c, 1] = c * chunk - row_start[x]
-    return rows, heads
+    return rows, heads, back

@@ -771,10 +771,11 @@ method = "jacobi"
 max_iterations = 200
 # Stop once the bound on the remaining relative error of B falls below this.
 tolerance = 1e-4
-# Anderson mixing of the last 3 sweeps instead of the one-mode extrapolation:
-# the room converges at about 0.6 a sweep with several modes near that rate,
-# and mixing reaches the tolerance in 10 sweeps instead of 14 at scale 1/8.
-anderson = 3
+# Anderson mixing of the last 6 sweeps instead of the one-mode extrapolation:
+# the room converges at about 0.5 a sweep with several modes near that rate.
+# To the tolerance at R 30: scale 1 in 11 sweeps with depth 6 against 12 with
+# 3; scale 1/8 in 11 with depth 3, 4, 6 or 8 (README, The paper's experiment).
+anderson = 6
 
 {CAMERAS}"""
     path.write_text(text)
