@@ -198,28 +198,12 @@ def link_lines(v0, v1, v2, dims, ijk, order, row_start, row_b, slab_row, last, n
     rem1 = np.empty(dB, np.int64)
     key2 = np.empty(dC, np.int64)
     rem2 = np.empty(dC, np.int64)
-    for q in range(dB):
-        g = -a * sB * q
-        key1[q] = g // w1
-        rem1[q] = g - key1[q] * w1
-    for q in range(dC):
-        g = -a * sC * q
-        key2[q] = g // w2
-        rem2[q] = g - key2[q] * w2
+    _first_slab_keys(key1, rem1, -a * sB, w1)
+    _first_slab_keys(key2, rem2, -a * sC, w2)
     for ua in range(dA):
         if ua > 0:
-            for q in range(dB):
-                r = rem1[q] + b
-                if r >= w1:
-                    r -= w1
-                    key1[q] += 1
-                rem1[q] = r
-            for q in range(dC):
-                r = rem2[q] + c
-                if r >= w2:
-                    r -= w2
-                    key2[q] += 1
-                rem2[q] = r
+            _next_slab_keys(key1, rem1, b, w1)
+            _next_slab_keys(key2, rem2, c, w2)
         r_lo = slab_row[ua]
         r_hi = slab_row[ua + 1]
         for rr in range(r_hi - r_lo):
@@ -246,6 +230,26 @@ def link_lines(v0, v1, v2, dims, ijk, order, row_start, row_b, slab_row, last, n
                 last[line] = y
                 rem[iy, 0] = r1
                 rem[iy, 1] = r2
+
+
+@kernel(inline="always")
+def _first_slab_keys(key, rem, step, width):
+    # key and remainder of g = step * q over width, q = 0 .. len(key) - 1 (slab u_A = 0)
+    for q in range(key.shape[0]):
+        g = step * q
+        key[q] = g // width
+        rem[q] = g - key[q] * width
+
+
+@kernel(inline="always")
+def _next_slab_keys(key, rem, grow, width):
+    # the same one slab on: g grows by grow < width, so the key by 0 or 1
+    for q in range(key.shape[0]):
+        r = rem[q] + grow
+        if r >= width:
+            r -= width
+            key[q] += 1
+        rem[q] = r
 
 
 @kernel(inline="always")
