@@ -541,7 +541,8 @@ def parallel_visibility_stage(config: JobConfig, job: JobDir, vox: Voxels, clien
         back = np.zeros(vox.n)
         # S x N floats would not fit at scale: 16 shards' rows at a time (zarr
         # decodes a block's chunks side by side: 1.8 s against 3.0 s one row at
-        # a time at the paper's scale), added one by one in shard order
+        # a time at the paper's scale, scratch timing), added one by one in shard
+        # order, so the sum is the same float for float
         for s0 in range(0, n_shards, 16):
             for row in back_arr[s0 : s0 + 16, : vox.n]:
                 back += row
