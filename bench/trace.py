@@ -1,13 +1,14 @@
 """Where a parallel-lines visibility task spends its time, part by part, on one thread.
 
 Takes a finished parallel-lines job (its inputs: voxels, octree, directions)
-and runs the four kernels of ``pipeline.stages.lines_task`` on shards of 17
+and runs the three kernels of ``pipeline.stages.lines_task`` on shards of 17
 direction pairs, three for each dominant axis (at 10%, 50% and 90% of that
 axis's pairs), without writing anything: ``pair_counts``, ``trace_pairs``
 (linking and resolving) and ``voxel_major`` (rows and back-hit weights).  The
 first shard only warms the kernels up.  To compare two versions of the code,
-run it with ``PYTHONPATH`` set to a ``git worktree`` of the other one, in
-turns::
+run each version's own copy of this script with ``PYTHONPATH`` set to its
+``git worktree``, in turns (before 12-18 it timed a fourth kernel,
+``back_weight_lines``)::
 
     python bench/trace.py JOBDIR [--threads 1] [--rounds 1]
 
