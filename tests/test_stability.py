@@ -284,6 +284,48 @@ def test_thin_double_sided_wall_does_not_leak(tmp_path):
     assert b[dark].max() == 0.0
 
 
+def split_box(directory):
+    """The unit cube as six separate quads, normals inward: closed, but no face shares an edge with another mesh."""
+    objects = []
+    for k in range(3):
+        u, w = np.eye(3)[(k + 1) % 3], np.eye(3)[(k + 2) % 3]  # u x w = e_k
+        for side in (0, 1):
+            a, b = (w, u) if side else (u, w)  # the face at x_k = 1 turns the other way
+            base = np.eye(3)[k] * side
+            corners = [base, base + a, base + a + b, base + b]
+            objects.append({"mesh": quad_mesh(directory / f"face{k}{side}.ply", corners), "material": "wall"})
+    return objects
+
+
+SPLIT_BOX_MATERIALS = {"wall": {"reflectance": [0.9] * 3, "exitance": [1.0] * 3}}
+
+
+@pytest.mark.parametrize("visibility", ["walk", "parallel"])
+def test_box_of_six_separate_faces_is_a_sane_furnace(tmp_path, visibility):
+    # The furnace of test_furnace_converges_to_e_over_one_minus_rho, its faces
+    # voxelized one mesh at a time.  Measured at resolution 20: the walk loses
+    # no line and B = 10 everywhere; parallel lines lose 36 of 677,070 lines,
+    # all at corner voxels, the worst of which is 3.7% low (none at 24).
+    result, g, _ = job(tmp_path, split_box(tmp_path), SPLIT_BOX_MATERIALS, resolution=20, visibility=visibility)
+    rows = visibility_rows(g)
+    lines = int((rows >= -1).sum())  # hits and misses; padding is below -1
+    lost = int((rows == -1).sum())
+    b = g["radiosity/B"][...].astype(np.float64) / 10.0
+    print(f"split box, {visibility}: {lost} of {lines} lines miss, B / exact in [{b.min():.4f}, {b.max():.4f}]")
+    assert result.converged and np.isfinite(b).all()
+    assert b.max() < 1 + 1e-3 and b.min() > 0.95
+    assert lost < 1e-4 * lines
+    if visibility == "walk":
+        assert lost == 0 and b.min() > 1 - 1e-3
+
+
+@pytest.mark.xfail(strict=True, reason="parallel lines lose 36 of 677,070 lines at corner voxels where two "
+                   "separately voxelized faces meet (resolution 20; the walk loses none); cause not yet found")
+def test_box_of_six_separate_faces_loses_no_parallel_line(tmp_path):
+    _, g, _ = job(tmp_path, split_box(tmp_path), SPLIT_BOX_MATERIALS, resolution=20, visibility="parallel")
+    assert (visibility_rows(g) != -1).all()
+
+
 @pytest.mark.parametrize("visibility", ["walk", "parallel"])
 def test_anderson_mixing_furnace(furnace_dir, tmp_path, visibility):
     # rho = 0.999 in the closed box with Anderson mixing instead of the
