@@ -319,8 +319,9 @@ def test_box_of_six_separate_faces_is_a_sane_furnace(tmp_path, visibility):
         assert lost == 0 and b.min() > 1 - 1e-3
 
 
-@pytest.mark.xfail(strict=True, reason="parallel lines lose 36 of 677,070 lines at corner voxels where two "
-                   "separately voxelized faces meet (resolution 20; the walk loses none); cause not yet found")
+@pytest.mark.xfail(strict=True, reason="parallel lines lose 36 of 677,070 lines at 6 of the 8 corner voxels "
+                   "(resolution 20; the walk loses none): the definition itself (tests/naive.py, "
+                   "parallel_line_hits) misses them, so it is the near-x rule, not the kernel")
 def test_box_of_six_separate_faces_loses_no_parallel_line(tmp_path):
     _, g, _ = job(tmp_path, split_box(tmp_path), SPLIT_BOX_MATERIALS, resolution=20, visibility="parallel")
     assert (visibility_rows(g) != -1).all()
