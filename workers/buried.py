@@ -76,16 +76,16 @@ is not a fine line.  Buried voxels alone took that job's per-voxel RMSE
 against Mitsuba from 16.2% to 13.2% (edge and corner voxels 102% -> 72%);
 the surface means moved by 0.5% at most.
 
-Both visibility methods sum, per voxel, the weight of its back hits
-(:func:`back_weight_rows` for the walk's rows, and
-``workers.parallel_lines.voxel_major`` as it lays out a parallel-lines shard) into ``visibility/back_weight``; the stage compares
-it with the voxel's total weight and stores ``visibility/buried``.  Integer
+Both visibility methods sum, per voxel, the weight of its back hits into
+``visibility/back_weight`` with :func:`back_hit_weight`: :func:`back_weight_rows`
+over the walk's rows, ``workers.parallel_lines.voxel_major`` as it lays out a
+parallel-lines shard.  The stage compares it with the voxel's total weight
+and stores ``visibility/buried``.  Integer
 dot products decide a back hit, as in the visibility pass; the weights are
 float64 (cosine times solid angle).
 """
 
 import numpy as np
-from numba import prange
 
 from workers.jit import index, kernel
 

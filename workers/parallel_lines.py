@@ -326,8 +326,8 @@ def _resolve(x, forward, v0, v1, v2, link, rem, ijk, nq, crease, nb_start, nb_id
         # v . n on the way the walk goes).  ``depth`` bounds a (-D . n) over
         # the cells of the walk's first slab, where D_B only moves the walk's
         # way (e1 <= 0 forward, >= 0 backward), and ``deeper`` over all later
-        # slabs; a cell is behind where 2 a (D . n) < a threshold.  (In the
-        # living room about two in five entries have neighbours listed, this
+        # slabs; a cell is behind where 2 a (D . n) < a threshold.  (Scratch
+        # counts, living room at scale 1: about two in five entries have neighbours listed, this
         # test lets a little over half of those walk, and one walk in forty
         # or fifty finds a blocker: the walk is the exception.)
         vn = abs(a * nA + b * nB + c * nC)
@@ -643,10 +643,9 @@ def voxel_major(entries, starts, nq, offsets, pairs, p0, p1, chunk, threads, sol
                         fill[f] += 1
                         pos[ij] += 1
                         # the entry is I(x, v) where v . n_x > 0, I(x, -v) where < 0
-                        if dot > 0:
-                            back[ix] += back_hit_weight(vv[ij, 0], vv[ij, 1], vv[ij, 2], dot, norm[f], w_plus, nq, y)
-                        else:
-                            back[ix] += back_hit_weight(-vv[ij, 0], -vv[ij, 1], -vv[ij, 2], -dot, norm[f], w_minus, nq, y)
+                        s = 1 if dot > 0 else -1
+                        back[ix] += back_hit_weight(s * vv[ij, 0], s * vv[ij, 1], s * vv[ij, 2], s * dot, norm[f],
+                                                    w_plus if dot > 0 else w_minus, nq, y)
     n_chunks = (total + chunk - 1) // chunk
     heads = np.empty((n_chunks, 2), np.int64)
     for c in range(n_chunks):
