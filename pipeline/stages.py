@@ -22,13 +22,13 @@ from pipeline.config import JobConfig
 from pipeline.progress import Progress, say
 from pipeline.scene import load_scene
 from pipeline.stores import (
+    CheckpointWriter,
     JobDir,
     create_back_weight,
     create_visibility,
     drop_other_visibility_markers,
     load_checkpoint,
     remove_path,
-    save_checkpoint,
     shards_done,
     write_array,
 )
@@ -50,9 +50,13 @@ VISIBILITY_VERSION = "walk-5"  # 5: visibility/back_weight
 # The same for the parallel-lines pass (workers/parallel_lines.py).
 PARALLEL_VERSION = "parallel-5"  # 4: voxel-major rows, visibility/line_heads; 5: back_weight
 # Parallel method, pairs_per_shard = 0: about this many entries per task
-# (64 MB of int32 before compression), so a task's output fits in memory
-# next to the scene while a shard still takes seconds, not minutes.
-SHARD_ENTRIES = 1 << 24
+# (128 MB of int32 before compression), so a task's output fits in memory
+# next to the scene while a shard still takes seconds, not minutes.  Twice
+# the 2**24 of before 12-18 (34 pairs a shard at the paper's scale instead of
+# 17): a stored row then holds about 34 entries of a voxel, not 17, and the
+# gather's work per row (normal, weights, buried test, the sum's store) is
+# shared by twice the entries (README, The paper's experiment).
+SHARD_ENTRIES = 1 << 25
 # Voxels whose samples' normals stray more than 18 degrees from the voxel's
 # own lie on a crease (see workers.lines.first_hit).
 CREASE_COS = 0.95
@@ -500,17 +504,27 @@ def parallel_visibility_stage(config: JobConfig, job: JobDir, vox: Voxels, clien
     ``visibility/lines`` and its pairs' rows of ``visibility/line_counts``.
     """
     from pipeline.stores import create_lines
-    from workers.parallel_lines import direction_pairs
+    from workers.parallel_lines import BACK_HIT, direction_pairs
 
     spec = config.visibility
+    if vox.n >= BACK_HIT:
+        # the trace flags back hits in a bit of the voxel id
+        raise ValueError(f"{vox.n:,} voxels: [visibility] method = \"parallel\" takes fewer than {BACK_HIT:,}; "
+                         "lower [voxelization] resolution or use method = \"walk\"")
     offsets, solid = discrete_sphere(spec.radius)
     pairs = direction_pairs(offsets)
     key = visibility_key(vox, spec.radius, "parallel")
-    pps = pairs_per_shard(spec, vox.n, len(pairs))
-    n_shards = math.ceil(len(pairs) / pps) if len(pairs) else 0
-    width = pps * max(vox.n, 1)  # a pair has at most one entry per voxel
     group = job.open_store()
     existing = group.get("visibility/lines")
+    pps = pairs_per_shard(spec, vox.n, len(pairs))
+    stored = existing.attrs.get("pairs_per_shard") if existing is not None else None
+    if not spec.pairs_per_shard and isinstance(stored, int) and 0 < stored <= len(pairs) and existing.attrs.get("key") == key:
+        # pairs_per_shard = 0 (automatic): a store of this geometry keeps the
+        # shards it was made with, since the entries do not depend on them, so
+        # a store made before the default changed is reused, or resumed, as it is
+        pps = stored
+    n_shards = math.ceil(len(pairs) / pps) if len(pairs) else 0
+    width = pps * max(vox.n, 1)  # a pair has at most one entry per voxel
     matches = (
         existing is not None
         and existing.attrs.get("key") == key
@@ -762,42 +776,44 @@ def propagation_stage(config: JobConfig, job: JobDir, vox: Voxels, vis: Visibili
 
     converged = bool(history and history[-1]["bound"] < p.tolerance)
     it = it0
-    while it < p.max_iterations and not converged:
-        t0 = time.perf_counter()
-        b_old = b.copy()
-        b = sweep(b)
-        it += 1
-        delta = b - b_old
-        top = _error_scale(b, emit)
-        rel = float(np.abs(delta).max()) / top if top > 0 else 0.0
-        bound = _contraction_bound(rel, q)
-        lo = hi = used = None
-        ratios = ratio_bounds(delta_prev, delta, 1e-13 * top) if delta_prev is not None else None
-        if ratios is not None:
-            lo, hi = ratios
-            used = lo if p.extrapolate and 0.0 < lo < 1.0 else 0.0
-            if top > 0:
-                bound = min(bound, remaining_error(delta, used, hi) / top)
-            if used:
-                b = extrapolate(b, delta, used)
-        # after a jump the next change is no longer G times this one: skip a sweep
-        delta_prev = None if used else delta
-        history.append(
-            {"iteration": it, "change": rel, "bound": bound, "ratio_lo": lo, "ratio_hi": hi,
-             "extrapolated": bool(used), "monotone": bool(n == 0 or delta.min() >= -1e-13 * top),
-             "seconds": time.perf_counter() - t0}
-        )
-        state = {"b": b} if delta_prev is None else {"b": b, "delta_prev": delta_prev}
-        save_checkpoint(job, key, it, state, history)
-        job.set_status(stage="propagate", iteration=it, residual=rel, error_bound=bound)
-        say(
-            f"propagate    sweep {it:4d}  residual {rel:.3e}  error bound {bound:.3e}"
-            + (f"  ratios [{lo:.4f}, {hi:.4f}]" if lo is not None else "")
-            + ("  extrapolated" if used else "")
-            + f"  {history[-1]['seconds']:.2f}s",
-            verbose,
-        )
-        converged = bound < p.tolerance
+    # the state of sweep k is written while sweep k + 1 runs (pipeline.stores.CheckpointWriter)
+    with CheckpointWriter() as checkpoints:
+        while it < p.max_iterations and not converged:
+            t0 = time.perf_counter()
+            b_old = b  # a sweep returns a new array (Gauss-Seidel works on a copy)
+            b = sweep(b)
+            it += 1
+            delta = b - b_old
+            top = _error_scale(b, emit)
+            rel = float(np.abs(delta).max()) / top if top > 0 else 0.0
+            bound = _contraction_bound(rel, q)
+            lo = hi = used = None
+            ratios = ratio_bounds(delta_prev, delta, 1e-13 * top) if delta_prev is not None else None
+            if ratios is not None:
+                lo, hi = ratios
+                used = lo if p.extrapolate and 0.0 < lo < 1.0 else 0.0
+                if top > 0:
+                    bound = min(bound, remaining_error(delta, used, hi) / top)
+                if used:
+                    b = extrapolate(b, delta, used)
+            # after a jump the next change is no longer G times this one: skip a sweep
+            delta_prev = None if used else delta
+            history.append(
+                {"iteration": it, "change": rel, "bound": bound, "ratio_lo": lo, "ratio_hi": hi,
+                 "extrapolated": bool(used), "monotone": bool(n == 0 or delta.min() >= -1e-13 * top),
+                 "seconds": time.perf_counter() - t0}
+            )
+            state = {"b": b} if delta_prev is None else {"b": b, "delta_prev": delta_prev}
+            checkpoints.save(job, key, it, state, history)
+            job.set_status(stage="propagate", iteration=it, residual=rel, error_bound=bound)
+            say(
+                f"propagate    sweep {it:4d}  residual {rel:.3e}  error bound {bound:.3e}"
+                + (f"  ratios [{lo:.4f}, {hi:.4f}]" if lo is not None else "")
+                + ("  extrapolated" if used else "")
+                + f"  {history[-1]['seconds']:.2f}s",
+                verbose,
+            )
+            converged = bound < p.tolerance
 
     return _finish_propagation(config, job, key, b, it, history, it0, converged, verbose)
 
@@ -852,39 +868,40 @@ def _anderson_loop(config, job, sweep, key, q, b, emit, it0, state, history, ver
     last = gs[-1] if gs else b  # S(x) of the last sweep: what the job writes
     converged = bool(history and history[-1]["bound"] < p.tolerance)
     it = it0
-    while it < p.max_iterations and not converged:
-        t0 = time.perf_counter()
-        last = sweep(b)
-        it += 1
-        f = last - b
-        top = _error_scale(last, emit)
-        change = float(np.abs(f).max()) if n else 0.0
-        rel = change / top if top > 0 else 0.0
-        bound = _contraction_bound(rel, q)
-        # restart the mixing when the residual grew: the history no longer
-        # describes the map near the iterate
-        if fs and change > float(np.abs(fs[-1]).max()):
-            xs, gs, fs = [], [], []
-        keep = p.anderson + 1
-        xs, gs, fs = (xs + [b])[-keep:], (gs + [last])[-keep:], (fs + [f])[-keep:]
-        converged = bound < p.tolerance
-        b = last if converged else anderson_mix(xs, fs)
-        history.append(
-            {"iteration": it, "change": rel, "bound": bound, "ratio_lo": None, "ratio_hi": None,
-             "extrapolated": False, "mixed": len(xs) - 1, "monotone": bool(n == 0 or f.min() >= -1e-13 * top),
-             "seconds": time.perf_counter() - t0}
-        )
-        arrays = {"b": b}
-        if not converged:
-            arrays.update({f"x{i}": x for i, x in enumerate(xs)})
-            arrays.update({f"g{i}": g for i, g in enumerate(gs)})
-        save_checkpoint(job, key, it, arrays, history)
-        job.set_status(stage="propagate", iteration=it, residual=rel, error_bound=bound)
-        say(
-            f"propagate    sweep {it:4d}  residual {rel:.3e}  error bound {bound:.3e}  mixing {len(xs) - 1}"
-            f"  {history[-1]['seconds']:.2f}s",
-            verbose,
-        )
+    with CheckpointWriter() as checkpoints:
+        while it < p.max_iterations and not converged:
+            t0 = time.perf_counter()
+            last = sweep(b)
+            it += 1
+            f = last - b
+            top = _error_scale(last, emit)
+            change = float(np.abs(f).max()) if n else 0.0
+            rel = change / top if top > 0 else 0.0
+            bound = _contraction_bound(rel, q)
+            # restart the mixing when the residual grew: the history no longer
+            # describes the map near the iterate
+            if fs and change > float(np.abs(fs[-1]).max()):
+                xs, gs, fs = [], [], []
+            keep = p.anderson + 1
+            xs, gs, fs = (xs + [b])[-keep:], (gs + [last])[-keep:], (fs + [f])[-keep:]
+            converged = bound < p.tolerance
+            b = last if converged else anderson_mix(xs, fs)
+            history.append(
+                {"iteration": it, "change": rel, "bound": bound, "ratio_lo": None, "ratio_hi": None,
+                 "extrapolated": False, "mixed": len(xs) - 1, "monotone": bool(n == 0 or f.min() >= -1e-13 * top),
+                 "seconds": time.perf_counter() - t0}
+            )
+            arrays = {"b": b}
+            if not converged:
+                arrays.update({f"x{i}": x for i, x in enumerate(xs)})
+                arrays.update({f"g{i}": g for i, g in enumerate(gs)})
+            checkpoints.save(job, key, it, arrays, history)
+            job.set_status(stage="propagate", iteration=it, residual=rel, error_bound=bound)
+            say(
+                f"propagate    sweep {it:4d}  residual {rel:.3e}  error bound {bound:.3e}  mixing {len(xs) - 1}"
+                f"  {history[-1]['seconds']:.2f}s",
+                verbose,
+            )
     return _finish_propagation(config, job, key, last, it, history, it0, converged, verbose)
 
 
@@ -919,10 +936,14 @@ def _rows_sweep(job, vox, vis, method, wdir, scale, emit, rho, background, burie
         return np.asarray(hits[c * chunk : min(n, (c + 1) * chunk)])
 
     def sweep(b):
-        b_new = b if method == "gauss-seidel" else np.empty_like(b)
+        # Gauss-Seidel updates in place, but into a copy: callers keep the
+        # input (Anderson mixing holds it as x next to S(x); the same array
+        # for both made every residual 0)
+        b_new = b.copy() if method == "gauss-seidel" else np.empty_like(b)
         for c, rows in _prefetched(read, n_chunks):
             if method == "gauss-seidel":
-                gauss_seidel_rows(rows, c * chunk, vox.nq, vox.ijk, vis.offsets, wdir, scale, emit, rho, background, buried, b)
+                gauss_seidel_rows(rows, c * chunk, vox.nq, vox.ijk, vis.offsets, wdir, scale, emit, rho, background, buried,
+                                  b_new)
             else:
                 jacobi_rows(rows, c * chunk, vox.nq, vox.ijk, vis.offsets, wdir, scale, emit, rho, background, buried, b, b_new)
         return b_new

@@ -313,6 +313,44 @@ def save_checkpoint(job: JobDir, key: str, iteration: int, state: dict, history:
             old.unlink(missing_ok=True)
 
 
+class CheckpointWriter:
+    """:func:`save_checkpoint` in a thread of its own, so that the next sweep runs while the last state goes to disk.
+
+    At the paper's scale with Anderson mixing of depth 6 a checkpoint is 15
+    arrays of 24 MB (x and S(x) of 7 sweeps, and the next iterate), written
+    and fsynced every sweep.  One write at a time: :meth:`save` first waits
+    for the previous write and raises its error, and leaving the ``with``
+    block waits for the last, so a job that stops (or is stopped) leaves a
+    whole checkpoint, the newest or the one before.  The arrays must not
+    change after :meth:`save`: the sweeps return new arrays.
+    """
+
+    def __init__(self):
+        import concurrent.futures
+
+        self._pool = concurrent.futures.ThreadPoolExecutor(max_workers=1, thread_name_prefix="checkpoint")
+        self._pending = None
+
+    def save(self, job: JobDir, key: str, iteration: int, state: dict, history: list):
+        self.wait()
+        self._pending = self._pool.submit(save_checkpoint, job, key, iteration, dict(state), list(history))
+
+    def wait(self):
+        pending, self._pending = self._pending, None
+        if pending is not None:
+            pending.result()
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        try:
+            self.wait()
+        finally:
+            self._pool.shutdown()
+        return False
+
+
 def load_checkpoint(job: JobDir, key: str, n: int):
     """(iteration, state dict of arrays, history) of a checkpoint of this propagation key, or None."""
     meta = read_json(job.state / "checkpoint.json")

@@ -6,7 +6,7 @@ from pathlib import Path
 
 import pytest
 
-from pipeline.config import ConfigError, dump_config, load_config, parse_config
+from pipeline.config import ConfigError, dump_config, load_config
 
 ROOT = Path(__file__).resolve().parents[1]
 CORNELL = ROOT / "configs" / "cornell_box" / "cornell_box.toml"

@@ -9,6 +9,7 @@ from tests.test_lines import box_shell, random_scene, tilted_plane
 from workers.lines import MISS
 from workers.octree import build_octree, depth_for
 from workers.parallel_lines import (
+    BACK_HIT,
     _move_rem,
     _next_code,
     axis_layouts,
@@ -48,9 +49,18 @@ def trace_all(ijk, nq, crease, dims, offsets, threads=2):
     # each pair's stream holds I(x, v) for v . n_x > 0 and I(x, -v) for v . n_x < 0, in id order
     out = {}
     for j in range(len(pairs)):
-        dot = nq.astype(np.int64) @ offsets[pairs[j, 0]].astype(np.int64)
+        v = offsets[pairs[j, 0]].astype(np.int64)
+        dot = nq.astype(np.int64) @ v
         stream = entries[starts[j] : starts[j] + counts[j].sum()].astype(np.int64)
+        flagged = (stream >= 0) & (stream & BACK_HIT != 0)
+        stream = np.where(flagged, stream ^ BACK_HIT, stream)
         side = dot[dot != 0]
+        # BACK_HIT marks exactly the hits met from behind: the line's direction
+        # (v or -v) against the hit's normal, v . n_y > 0
+        hit = stream >= 0
+        facing = np.sign(side)[hit] * (nq[stream[hit]].astype(np.int64) @ v)
+        assert np.array_equal(flagged[hit], facing > 0)
+        assert stream.max(initial=-1) < len(ijk)
         out[j, 0], out[j, 1] = stream[side > 0], stream[side < 0]
     assert starts[-1] + counts[-1].sum() == total
     return pairs, counts, entries, out

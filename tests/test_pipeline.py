@@ -184,6 +184,21 @@ def test_relight_reuses_visibility(tmp_path, method):
     assert not finer.visibility_reused and finer.shards_computed > 0
 
 
+def test_automatic_shards_keep_a_stores_own(tmp_path):
+    # pairs_per_shard = 0 reuses a store of this geometry whatever its shards
+    # (one made before the automatic choice changed, 12-18): the entries do not
+    # depend on them; an explicit other count traces again
+    job = tmp_path / "job"
+    first = pipeline.run(cornell_config(tmp_path, method="parallel", pairs=7), job, verbose=False)
+    b1 = store(job)["radiosity/B"][...]
+    auto = pipeline.run(cornell_config(tmp_path, "auto.toml", method="parallel", pairs=0), job, verbose=False)
+    assert first.shards_computed > 1 and auto.visibility_reused and auto.shards_computed == 0
+    assert store(job)["visibility/lines"].attrs["pairs_per_shard"] == 7
+    assert np.array_equal(store(job)["radiosity/B"][...], b1)
+    other = pipeline.run(cornell_config(tmp_path, "other.toml", method="parallel", pairs=9), job, verbose=False)
+    assert not other.visibility_reused and other.shards_computed > 0
+
+
 def test_existing_scheduler_gives_the_same_answer(tmp_path):
     from distributed import LocalCluster
 

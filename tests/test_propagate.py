@@ -5,7 +5,6 @@ import pytest
 
 from tests import naive
 from tests.test_lines import box_shell, random_scene
-from workers.lines import quantize_normals
 from workers.octree import build_octree, depth_for
 from workers.propagate import direction_weights, gauss_seidel_rows, jacobi_rows, weight_scales
 from workers.sphere import discrete_sphere

@@ -327,17 +327,23 @@ def test_box_of_six_separate_faces_loses_no_parallel_line(tmp_path):
     assert (visibility_rows(g) != -1).all()
 
 
-@pytest.mark.parametrize("visibility", ["walk", "parallel"])
-def test_anderson_mixing_furnace(furnace_dir, tmp_path, visibility):
+@pytest.mark.parametrize("visibility, method", [("walk", "jacobi"), ("walk", "gauss-seidel"), ("parallel", "jacobi")])
+def test_anderson_mixing_furnace(furnace_dir, tmp_path, visibility, method):
     # rho = 0.999 in the closed box with Anderson mixing instead of the
-    # extrapolation: the same answer within the 0.5%, in a few sweeps
+    # extrapolation: the same answer within the 0.5%, in a few sweeps.
+    # Gauss-Seidel too: its sweep works in place, and until 12-18 that made
+    # S(x) the very array x, so the first residual was 0 and the job stopped
+    # "converged" after one sweep.
     rho = 0.999
     mats = {"wall": {"reflectance": [rho, rho / 2, rho], "exitance": [1.0, 2.0, 0.0]}}
     result, g, history = job(tmp_path, [{"mesh": str(furnace_dir / "box.obj"), "material": "wall"}], mats,
-                             visibility=visibility, method="jacobi", anderson=3)
+                             visibility=visibility, method=method, anderson=3)
     b = g["radiosity/B"][...].astype(np.float64)
     exact = np.array([1.0, 2.0, 0.0]) / (1 - np.array([rho, rho / 2, rho]))
     assert np.isfinite(b).all() and (b[:, 2] == 0).all()
     assert np.abs(b[:, :2] / exact[:2] - 1).max() < 5e-3
-    print(f"anderson furnace {visibility}: {result.iterations} sweeps, max error {np.abs(b[:, :2] / exact[:2] - 1).max():.2e}")
-    assert result.converged and result.iterations <= 40
+    print(f"anderson furnace {visibility}, {method}: {result.iterations} sweeps, max error {np.abs(b[:, :2] / exact[:2] - 1).max():.2e}")
+    # measured: 3 sweeps for the walk's Jacobi; 126 for Gauss-Seidel, whose
+    # map the mixing models less well (its residual grows now and then, and
+    # each time the mixing restarts): slower, but the same answer
+    assert result.converged and result.iterations <= (40 if method == "jacobi" else 160)

@@ -34,8 +34,8 @@ Own-surface rule and first step.  The same rules as the walk, with the walk's
 
 Layout of the output (one shard = a batch of direction pairs).  The pass
 traces pair by pair (:func:`trace_pairs`: one stream a pair over every voxel
-not tangent to v, I(x, v) where ``v . nq_x > 0``, I(x, -v) where ``< 0``),
-and :func:`voxel_major` then turns the streams into the stored layout: for
+not tangent to v, I(x, v) where ``v . nq_x > 0``, I(x, -v) where ``< 0``,
+a hit met from behind flagged by ``BACK_HIT``), and :func:`voxel_major` then turns the streams into the stored layout: for
 each voxel x in id order, its entries for the shard's pairs in pair order
 (the pairs with ``v . nq_x != 0``), so a shard row is the walk's rows cut to
 the shard's directions.  Voxel-major because neighbouring directions of one
@@ -50,10 +50,17 @@ ids better than in deltas (2.35x against 1.72x on the pair streams).
 import numpy as np
 from numba import prange
 
-from workers.buried import back_hit_weight
+from workers.buried import back_weight
 from workers.jit import index, kernel
 from workers.lines import MISS, NORMAL_SCALE, own_surface, voxel_at
 from workers.octree import EMPTY, locate
+
+# Flag bit of a trace entry whose line meets its hit y from behind (v . n_y > 0,
+# ``workers.buried``).  The trace has just read n_y for the own-surface test;
+# without the flag, ``voxel_major`` read every hit's normal again, at random,
+# to sum the back-hit weights.  It strips the flag: stored rows hold plain ids.
+# Ids stay below it (the stage checks N < 2**30).
+BACK_HIT = 1 << 30
 
 
 def direction_pairs(offsets):
@@ -368,7 +375,7 @@ def _resolve(x, forward, v0, v1, v2, link, rem, ijk, nq, crease, nb_start, nb_id
             break
         if y >= 0 and dA == yA and dB == yB and dC == yC:
             if not own_surface(y, v0, v1, v2, n0, n1, n2, x0, x1, x2, ijk, nq):
-                return y
+                return _flagged(y, v0, v1, v2, nq)
             y = link[index(y)]
             yA, yB, yC = _frame_offset(y, ijk, x0, x1, x2, A, B, C, sB, sC)
             pA = dA
@@ -389,9 +396,21 @@ def _chase(y, v0, v1, v2, n0, n1, n2, x0, x1, x2, link, ijk, nq):
     while y >= 0:
         iy = index(y)
         if not own_surface(y, v0, v1, v2, n0, n1, n2, x0, x1, x2, ijk, nq):
-            return y
+            return _flagged(y, v0, v1, v2, nq)
         y = link[iy]
     return MISS
+
+
+@kernel(inline="always")
+def _flagged(y, v0, v1, v2, nq):
+    # hit y >= 0 of a line along v, with BACK_HIT set where the line meets it
+    # from behind (n_y was just read by the own-surface test: in cache).
+    # Without a branch: with one the trace took 4-10 ns an entry longer
+    # (bench/trace.py, in turns with the code before), about what the flag
+    # saves in voxel_major; without, the trace takes what it took before.
+    iy = index(y)
+    back = v0 * np.int64(nq[iy, 0]) + v1 * np.int64(nq[iy, 1]) + v2 * np.int64(nq[iy, 2]) > 0
+    return y | (np.int64(back) << 30)
 
 
 @kernel(inline="always")
@@ -516,7 +535,8 @@ def trace_pairs(nb_start, nb_ids, dims, ijk, nq, crease, offsets, pairs, p0, p1,
 
     Returns
     -------
-    entries : (total,) int32, see the module docstring.
+    entries : (total,) int32, see the module docstring: hit ids, with
+        ``BACK_HIT`` set on the hits a line meets from behind, or MISS.
     """
     n = ijk.shape[0]
     npairs = p1 - p0
@@ -564,7 +584,7 @@ def voxel_major(entries, starts, nq, offsets, pairs, p0, p1, chunk, threads, sol
 
     Parameters
     ----------
-    entries : (E,) int32, the streams; starts : (p1 - p0,) int64 from :func:`stream_starts`
+    entries : (E,) int32, the streams (``BACK_HIT`` flags included); starts : (p1 - p0,) int64 from :func:`stream_starts`
     nq : (N, 3) int, offsets : (D, 3) int32, pairs : (P, 2) int32
     chunk : int, entries per stored chunk; threads : int, voxel ranges transposed in parallel
     solid_angle : (D,) float64 sr, the directions' weights A(v)
@@ -579,7 +599,8 @@ def voxel_major(entries, starts, nq, offsets, pairs, p0, p1, chunk, threads, sol
         this shard's lines that meet a surface from behind (``workers.buried``),
         summed in pair order.  Taken while the entries pass through here on
         their way into the rows: a pass of its own over the rows took about
-        twice as long as what it adds here (README, *The paper's experiment*).
+        twice as long as what it adds here (README, *The paper's experiment*);
+        the trace's ``BACK_HIT`` flags spare reading every hit's normal.
     """
     n = nq.shape[0]
     m = p1 - p0
@@ -621,6 +642,9 @@ def voxel_major(entries, starts, nq, offsets, pairs, p0, p1, chunk, threads, sol
                 pos[j] += per_range[u, j]
         fill = np.empty(block, np.int64)
         norm = np.empty(block)  # |n_x|
+        vlen = np.empty(m)  # |v|
+        for j in range(m):
+            vlen[j] = np.sqrt(np.float64(vv[j, 0] * vv[j, 0] + vv[j, 1] * vv[j, 1] + vv[j, 2] * vv[j, 2]))
         for xb in range(bounds[t], bounds[t + 1], block):
             xe = min(xb + block, bounds[t + 1])
             for x in range(xb, xe):
@@ -639,13 +663,13 @@ def voxel_major(entries, starts, nq, offsets, pairs, p0, p1, chunk, threads, sol
                     if dot != 0:
                         f = index(x - xb)
                         y = entries[index(pos[ij])]
+                        if y >= 0 and y & BACK_HIT:
+                            # the entry is I(x, v) where v . n_x > 0, I(x, -v) where < 0
+                            y ^= BACK_HIT
+                            back[ix] += back_weight(abs(dot), norm[f], vlen[ij], w_plus if dot > 0 else w_minus)
                         rows[index(fill[f])] = y
                         fill[f] += 1
                         pos[ij] += 1
-                        # the entry is I(x, v) where v . n_x > 0, I(x, -v) where < 0
-                        s = 1 if dot > 0 else -1
-                        back[ix] += back_hit_weight(s * vv[ij, 0], s * vv[ij, 1], s * vv[ij, 2], s * dot, norm[f],
-                                                    w_plus if dot > 0 else w_minus, nq, y)
     n_chunks = (total + chunk - 1) // chunk
     heads = np.empty((n_chunks, 2), np.int64)
     for c in range(n_chunks):
