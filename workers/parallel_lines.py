@@ -35,10 +35,11 @@ Own-surface rule and first step.  The same rules as the walk, with the walk's
 Layout of the output (one shard = a batch of direction pairs).  The pass
 traces pair by pair (:func:`trace_pairs`: one stream a pair over every voxel
 not tangent to v, I(x, v) where ``v . nq_x > 0``, I(x, -v) where ``< 0``,
-a hit met from behind flagged by ``BACK_HIT``), and :func:`voxel_major` then turns the streams into the stored layout: for
-each voxel x in id order, its entries for the shard's pairs in pair order
-(the pairs with ``v . nq_x != 0``), so a shard row is the walk's rows cut to
-the shard's directions.  Voxel-major because neighbouring directions of one
+a hit met from behind flagged by ``BACK_HIT``), and :func:`voxel_major`
+then turns the streams into the stored layout: for each voxel x in id
+order, its entries for the shard's pairs in pair order (the pairs with
+``v . nq_x != 0``, the flags stripped), so a shard row is the walk's rows cut
+to the shard's directions.  Voxel-major because neighbouring directions of one
 voxel often see the very same voxel: lz4 finds those repeats (living room at
 scale 1/8, same job: 587 MB against 805 MB with one stream a pair stored
 after the other, and 775 MB with one stream a direction).  The propagation then reads a chunk as a run of
@@ -60,7 +61,8 @@ from workers.octree import EMPTY, locate
 # without the flag, ``voxel_major`` read every hit's normal again, at random,
 # to sum the back-hit weights.  It strips the flag: stored rows hold plain ids.
 # Ids stay below it (the stage checks N < 2**30).
-BACK_HIT = 1 << 30
+BACK_SHIFT = 30
+BACK_HIT = 1 << BACK_SHIFT
 
 
 def direction_pairs(offsets):
@@ -410,7 +412,7 @@ def _flagged(y, v0, v1, v2, nq):
     # saves in voxel_major; without, the trace takes what it took before.
     iy = index(y)
     back = v0 * np.int64(nq[iy, 0]) + v1 * np.int64(nq[iy, 1]) + v2 * np.int64(nq[iy, 2]) > 0
-    return y | (np.int64(back) << 30)
+    return y | (np.int64(back) << BACK_SHIFT)
 
 
 @kernel(inline="always")
@@ -584,7 +586,8 @@ def voxel_major(entries, starts, nq, offsets, pairs, p0, p1, chunk, threads, sol
 
     Parameters
     ----------
-    entries : (E,) int32, the streams (``BACK_HIT`` flags included); starts : (p1 - p0,) int64 from :func:`stream_starts`
+    entries : (E,) int32, the streams (``BACK_HIT`` flags included)
+    starts : (p1 - p0,) int64, from :func:`stream_starts`
     nq : (N, 3) int, offsets : (D, 3) int32, pairs : (P, 2) int32
     chunk : int, entries per stored chunk; threads : int, voxel ranges transposed in parallel
     solid_angle : (D,) float64 sr, the directions' weights A(v)
