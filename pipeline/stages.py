@@ -489,10 +489,18 @@ def visibility_task(store_path, marker_dir, key, shard, start, stop, width, thre
     return info
 
 
-def pairs_per_shard(spec, n, n_pairs):
-    """Direction pairs per task: the config's, or about SHARD_ENTRIES entries (a pair has <= N)."""
+def pairs_per_shard(spec, n, n_pairs, stored=None):
+    """Direction pairs per task: the config's; else ``stored``, the pairs per shard of a store of this
+    geometry, if there is one; else about SHARD_ENTRIES entries (a pair has <= N).
+
+    The entries do not depend on the shards, so with ``pairs_per_shard = 0``
+    a store made before the automatic choice changed (12-18) is reused, or
+    resumed, as it is.
+    """
     if spec.pairs_per_shard:
         return max(1, min(spec.pairs_per_shard, n_pairs))
+    if isinstance(stored, int) and 0 < stored <= n_pairs:
+        return stored
     return max(1, min(n_pairs, SHARD_ENTRIES // max(n, 1)))
 
 
@@ -516,18 +524,12 @@ def parallel_visibility_stage(config: JobConfig, job: JobDir, vox: Voxels, clien
     key = visibility_key(vox, spec.radius, "parallel")
     group = job.open_store()
     existing = group.get("visibility/lines")
-    pps = pairs_per_shard(spec, vox.n, len(pairs))
-    stored = existing.attrs.get("pairs_per_shard") if existing is not None else None
-    if not spec.pairs_per_shard and isinstance(stored, int) and 0 < stored <= len(pairs) and existing.attrs.get("key") == key:
-        # pairs_per_shard = 0 (automatic): a store of this geometry keeps the
-        # shards it was made with, since the entries do not depend on them, so
-        # a store made before the default changed is reused, or resumed, as it is
-        pps = stored
+    same = existing is not None and existing.attrs.get("key") == key
+    pps = pairs_per_shard(spec, vox.n, len(pairs), existing.attrs.get("pairs_per_shard") if same else None)
     n_shards = math.ceil(len(pairs) / pps) if len(pairs) else 0
     width = pps * max(vox.n, 1)  # a pair has at most one entry per voxel
     matches = (
-        existing is not None
-        and existing.attrs.get("key") == key
+        same
         and existing.shape == (n_shards, width)
         and existing.attrs.get("pairs_per_shard") == pps
         and existing.chunks[1] == min(spec.chunk_entries, width)

@@ -344,6 +344,7 @@ def test_anderson_mixing_furnace(furnace_dir, tmp_path, visibility, method):
     assert np.abs(b[:, :2] / exact[:2] - 1).max() < 5e-3
     print(f"anderson furnace {visibility}, {method}: {result.iterations} sweeps, max error {np.abs(b[:, :2] / exact[:2] - 1).max():.2e}")
     # measured: 3 sweeps for the walk's Jacobi; 126 for Gauss-Seidel, whose
-    # map the mixing models less well (its residual grows now and then, and
-    # each time the mixing restarts): slower, but the same answer
+    # residual grows every other sweep at first, and each time the mixing
+    # restarts (51 restarts, counted from the history's "mixed" in a scratch
+    # run): slower, but the same answer
     assert result.converged and result.iterations <= (40 if method == "jacobi" else 160)

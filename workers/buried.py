@@ -78,12 +78,12 @@ the surface means moved by 0.5% at most.
 
 Both visibility methods sum, per voxel, the weight of its back hits into
 ``visibility/back_weight`` with :func:`back_weight`: :func:`back_weight_rows`
-over the walk's rows (:func:`back_hit_weight` reads each hit's normal),
-``workers.parallel_lines.voxel_major`` as it lays out a parallel-lines shard
-(the trace flags the back hits).  The stage compares it with the voxel's total weight
-and stores ``visibility/buried``.  Integer
-dot products decide a back hit, as in the visibility pass; the weights are
-float64 (cosine times solid angle).
+over the walk's rows (:func:`back_hit_weight` tests each hit with
+:func:`is_back`), and ``workers.parallel_lines.voxel_major`` as it lays out
+a parallel-lines shard (the trace has flagged the back hits with the same
+:func:`is_back`).  The stage compares the sum with the voxel's total weight
+and stores ``visibility/buried``.  Integer dot products decide a back hit,
+as in the visibility pass; the weights are float64 (cosine times solid angle).
 """
 
 import numpy as np
@@ -113,10 +113,10 @@ def is_back(s0, s1, s2, nq, y):
 def back_hit_weight(v0, v1, v2, dot, nlen, solid, nq, y):
     """``cos(theta) A(v)`` of the line v from x if it meets voxel y (MISS: never) from behind, else 0.
 
-    ``dot = v . n_x > 0`` and ``nlen = |n_x|``, ``solid = A(v)`` in sr.  The
-    walk's rows; ``workers.parallel_lines.voxel_major`` calls
-    :func:`back_weight` on the hits the trace flagged, so both methods add
-    the very same floats.
+    ``dot = v . n_x > 0`` and ``nlen = |n_x|``, ``solid = A(v)`` in sr.  For
+    the walk's rows; ``workers.parallel_lines.voxel_major`` calls
+    :func:`back_weight` itself on the hits the trace flagged, so both methods
+    add the very same floats.
     """
     if not is_back(v0, v1, v2, nq, y):
         return 0.0

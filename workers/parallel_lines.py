@@ -51,7 +51,7 @@ ids better than in deltas (2.35x against 1.72x on the pair streams).
 import numpy as np
 from numba import prange
 
-from workers.buried import back_weight
+from workers.buried import back_weight, is_back
 from workers.jit import index, kernel
 from workers.lines import MISS, NORMAL_SCALE, own_surface, voxel_at
 from workers.octree import EMPTY, locate
@@ -406,13 +406,12 @@ def _chase(y, v0, v1, v2, n0, n1, n2, x0, x1, x2, link, ijk, nq):
 @kernel(inline="always")
 def _flagged(y, v0, v1, v2, nq):
     # hit y >= 0 of a line along v, with BACK_HIT set where the line meets it
-    # from behind (n_y was just read by the own-surface test: in cache).
-    # Without a branch: with one the trace took 4-10 ns an entry longer
+    # from behind (workers.buried.is_back; n_y was just read by the
+    # own-surface test: in cache).  The flag is shifted in, not set in a
+    # branch: with a branch the trace took 4-10 ns an entry longer
     # (bench/trace.py, in turns with the code before), about what the flag
-    # saves in voxel_major; without, the trace takes what it took before.
-    iy = index(y)
-    back = v0 * np.int64(nq[iy, 0]) + v1 * np.int64(nq[iy, 1]) + v2 * np.int64(nq[iy, 2]) > 0
-    return y | (np.int64(back) << BACK_SHIFT)
+    # saves in voxel_major.
+    return y | (np.int64(is_back(v0, v1, v2, nq, y)) << BACK_SHIFT)
 
 
 @kernel(inline="always")
