@@ -1,15 +1,16 @@
 """Where a parallel-lines visibility task spends its time, part by part, on one thread.
 
 Takes a finished parallel-lines job (its inputs: voxels, octree, directions)
-and runs the three kernels of ``pipeline.stages.lines_task`` on shards of the
-store's pairs per shard (or ``--pairs``: 17 for the figures before 12-18's second
-change, whose shards had 17 at the paper's scale), three for each dominant axis (at 10%, 50% and 90% of that
-axis's pairs), without writing anything: ``pair_counts``, ``trace_pairs``
-(linking and resolving) and ``voxel_major`` (rows and back-hit weights).  The
-first shard only warms the kernels up.  To compare two versions of the code,
-run each version's own copy of this script with ``PYTHONPATH`` set to its
-``git worktree``, in turns (before 12-18 it timed a fourth kernel,
-``back_weight_lines``)::
+and runs the kernels of ``pipeline.stages.lines_task`` on shards of the
+store's pairs per shard (or ``--pairs``: 17 for the figures before 12-18's
+second change, whose shards had 17 at the paper's scale), three for each
+dominant axis (at 10%, 50% and 90% of that axis's pairs), without writing
+anything: ``trace_pairs`` (linking and resolving) and ``voxel_major`` (rows
+and back-hit weights).  The first shard only warms the kernels up.  To
+compare two versions of the code, run each version's own copy of this
+script with ``PYTHONPATH`` set to its ``git worktree``, in turns (before
+12-18 it timed a fourth kernel, ``back_weight_lines``, and until 6b69bcb a
+``pair_counts`` pass ahead of the trace)::
 
     python bench/trace.py JOBDIR [--threads 1] [--rounds 1] [--pairs 0]
 
@@ -52,23 +53,20 @@ def main(job_dir, threads, rounds, pairs):
           f"python {platform.python_version()}; {threads} thread(s)")
     print(f"job {job_dir}: N = {len(ijk):,}, {len(pairs)} pairs; {len(shards)} shards of {width} pairs, "
           f"3 per dominant axis, {rounds} round(s)")
-    t = dict.fromkeys(["pair_counts", "trace_pairs", "voxel_major"], 0.0)
+    t = dict.fromkeys(["trace_pairs", "voxel_major"], 0.0)
     entries = 0
     for r in range(rounds + 1):  # round 0 warms up on the first shard only
         for p0 in shards[:1] if r == 0 else shards:
             p1 = p0 + width
             t0 = time.perf_counter()
-            counts = pl.pair_counts(nq, offsets, pairs, p0, p1)
-            starts, total = pl.stream_starts(counts)
+            streams, counts = pl.trace_pairs(*nb, dims, ijk, nq, crease, offsets, pairs, p0, p1, *layout, threads)
             t1 = time.perf_counter()
-            streams = pl.trace_pairs(*nb, dims, ijk, nq, crease, offsets, pairs, p0, p1, *layout, starts, total, threads)
+            pl.voxel_major(streams, nq, offsets, pairs, p0, p1, 1 << 22, threads, solid)
             t2 = time.perf_counter()
-            pl.voxel_major(streams, starts, nq, offsets, pairs, p0, p1, 1 << 22, threads, solid)
-            t3 = time.perf_counter()
             if r:
-                for name, dt in zip(t, (t1 - t0, t2 - t1, t3 - t2)):
+                for name, dt in zip(t, (t1 - t0, t2 - t1)):
                     t[name] += dt
-                entries += total
+                entries += int(counts.sum())
     print(f"{'part':<18} {'s':>8} {'ns / entry (CPU)':>17}")
     for name, v in t.items():
         print(f"{name:<18} {v:8.3f} {v / entries * 1e9 * threads:17.1f}")

@@ -284,9 +284,6 @@ def parse_config(raw: dict, source: Path) -> JobConfig:
         pairs_per_shard=r.number("pairs_per_shard", VisibilitySpec.pairs_per_shard, integer=True, lo=0),
         chunk_entries=r.number("chunk_entries", VisibilitySpec.chunk_entries, integer=True, lo=1024),
     )
-    if vis.method == "parallel" and vis.radius > 63:
-        # the line keys' remainders (< a + b <= 2R) are kept in a byte per voxel
-        r.fail("radius", f'must be <= 63 with method = "parallel", got {vis.radius}')
     if vis.shard_voxels % vis.chunk_voxels:
         r.fail("shard_voxels", f"must be a multiple of chunk_voxels ({vis.chunk_voxels}), got {vis.shard_voxels}")
     r.done()

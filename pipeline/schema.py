@@ -79,3 +79,16 @@ def lines_codec():
 
 def small_codec():
     return BloscCodec(cname="zstd", clevel=3, shuffle=BloscShuffle.shuffle)
+
+
+def back_weight_codec():
+    """Codec of ``visibility/back_weight``: Blosc zstd level 1 with byte shuffle.
+
+    The parallel store writes one row of N float32 a shard, and its shard
+    task is on the visibility stage's critical path.  A row of the living
+    room at scale 1 (N = 984,721, one thread, 12-18): zstd 1 encodes it in
+    15 ms at 2.61x, zstd 3 (``small_codec``) in 38 ms at 2.81x, lz4 in 6 ms
+    at 1.97x.  Level 1 saves 3 s of task time in the stage's 136 shards for
+    14 MB more on disk; the array is read once, by the buried test.
+    """
+    return BloscCodec(cname="zstd", clevel=1, shuffle=BloscShuffle.shuffle)

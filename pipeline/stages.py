@@ -625,18 +625,17 @@ def lines_task(store_path, marker_dir, key, shard, p0, p1, threads=None):
     from pathlib import Path
 
     from pipeline.stores import atomic_write_json
-    from workers.parallel_lines import pair_counts, stream_starts, trace_pairs, voxel_major
+    from workers.parallel_lines import trace_pairs, voxel_major
 
     threads = jit.set_threads(_worker_threads() if threads is None else threads)
     t0 = time.perf_counter()
     neighbours, dims, ijk, nq, crease, offsets, pairs, layout, solid = _lines_inputs(store_path, key)
-    counts = pair_counts(nq, offsets, pairs, p0, p1)
-    starts, total = stream_starts(counts)
-    entries = trace_pairs(*neighbours, dims, ijk, nq, crease, offsets, pairs, p0, p1, *layout, starts, total, threads)
+    entries, counts = trace_pairs(*neighbours, dims, ijk, nq, crease, offsets, pairs, p0, p1, *layout, threads)
     lines = zarr.open_array(store_path, path="visibility/lines", mode="r+")
     chunk = lines.chunks[1]
-    rows, heads, back = voxel_major(entries, starts, nq, offsets, pairs, p0, p1, chunk, threads, solid)
+    rows, heads, back = voxel_major(entries, nq, offsets, pairs, p0, p1, chunk, threads, solid)
     del entries
+    total = len(rows)
     t1 = time.perf_counter()
     if lines.attrs.get("key") != key:
         raise RuntimeError(f"{store_path}: visibility store was replaced while shard {shard} ran")

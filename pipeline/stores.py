@@ -204,12 +204,12 @@ def create_back_weight(group, rows, n, chunk_voxels, key):
     (the walk's shards are voxel ranges, aligned with the chunks of ``visibility/hits``).
     See ``workers.buried``.
     """
-    from pipeline.schema import small_codec
+    from pipeline.schema import back_weight_codec
 
     spec = ARRAYS["visibility/back_weight"]
     return group.create_array(
         spec.name, shape=(rows, max(n, 1)), dtype=spec.dtype, chunks=(1, min(chunk_voxels, max(n, 1))),
-        compressors=small_codec(), fill_value=0.0, overwrite=True,
+        compressors=back_weight_codec(), fill_value=0.0, overwrite=True,
         attributes={"dims": list(spec.dims), "units": spec.units, "doc": spec.doc, "key": key},
     )
 

@@ -17,8 +17,7 @@ from workers.parallel_lines import (
     line_frame,
     link_lines,
     neighbour_lists,
-    pair_counts,
-    stream_starts,
+    remainders,
     trace_pairs,
     voxel_major,
 )
@@ -36,22 +35,32 @@ def grid_step(code, A, B, C, sB, sC):
     return step
 
 
+def with_ends(entries, counts):
+    """A copy of trace_pairs' streams with each row's unused tail (never written) set to -7, for comparisons."""
+    out = entries.copy()
+    for j, k in enumerate(counts.sum(axis=1)):
+        out[j, k:] = -7
+    return out
+
+
 def trace_all(ijk, nq, crease, dims, offsets, threads=2):
     """All streams of a scene, decoded: ``{(pair, sign): hits}`` in voxel id order."""
     dims = np.asarray(dims, np.int64)
     depth = depth_for(dims)
     children = build_octree(ijk, depth)
     pairs = direction_pairs(offsets)
-    counts = pair_counts(nq, offsets, pairs, 0, len(pairs))
-    starts, total = stream_starts(counts)
-    entries = trace_pairs(*neighbour_lists(children, depth, dims, ijk, nq), dims, ijk, nq, crease, offsets, pairs, 0, len(pairs),
-                          *axis_layouts(ijk, dims), starts, total, threads)
+    entries, counts = trace_pairs(*neighbour_lists(children, depth, dims, ijk, nq), dims, ijk, nq, crease, offsets, pairs,
+                                  0, len(pairs), *axis_layouts(ijk, dims), threads)
+    assert entries.shape == (len(pairs), len(ijk))
+    entries = with_ends(entries, counts)
     # each pair's stream holds I(x, v) for v . n_x > 0 and I(x, -v) for v . n_x < 0, in id order
     out = {}
     for j in range(len(pairs)):
         v = offsets[pairs[j, 0]].astype(np.int64)
         dot = nq.astype(np.int64) @ v
-        stream = entries[starts[j] : starts[j] + counts[j].sum()].astype(np.int64)
+        # the counts are the front voxels of v and of -v
+        assert counts[j].tolist() == [(dot > 0).sum(), (dot < 0).sum()]
+        stream = entries[j, : counts[j].sum()].astype(np.int64)
         flagged = (stream >= 0) & (stream & BACK_HIT != 0)
         stream = np.where(flagged, stream ^ BACK_HIT, stream)
         side = dot[dot != 0]
@@ -62,7 +71,6 @@ def trace_all(ijk, nq, crease, dims, offsets, threads=2):
         assert np.array_equal(flagged[hit], facing > 0)
         assert stream.max(initial=-1) < len(ijk)
         out[j, 0], out[j, 1] = stream[side > 0], stream[side < 0]
-    assert starts[-1] + counts[-1].sum() == total
     return pairs, counts, entries, out
 
 
@@ -87,11 +95,13 @@ def test_lines_partition_the_grid_and_every_prefix_is_6_connected(radius):
     offsets, _ = discrete_sphere(radius)
     n = len(ijk)
     last = np.empty((dims.sum() + 2) ** 2, np.int32)
-    nxt, prv, rem = np.empty(n, np.int32), np.empty(n, np.int32), np.empty((n, 2), np.int32)
+    nxt, prv = np.empty(n, np.int32), np.empty(n, np.int32)
     for i, _ in direction_pairs(offsets):
         v = offsets[i].astype(np.int64)
         A, B, C, a, b, c, sB, sC = line_frame(*v)
-        link_lines(v[0], v[1], v[2], dims, ijk, *(x[A] for x in layout), last, nxt, prv, rem)
+        link_lines(v[0], v[1], v[2], dims, *(x[A] for x in layout), last, nxt, prv)
+        rem = np.array([remainders(*p, A, B, C, a, b, c, sB, sC) for p in ijk.astype(np.int64).tolist()])
+        assert (rem >= 0).all() and (rem[:, 0] < a + b).all() and (rem[:, 1] < a + c).all()
         assert (prv[nxt[nxt >= 0]] == np.flatnonzero(nxt >= 0)).all()  # links are mutual
         starts = np.flatnonzero(prv < 0)
         seen = 0
@@ -142,6 +152,34 @@ def test_trace_pairs_equals_the_definition(seed):
     assert checked > (15_000 if seed == 0 else 10_000)  # 17,451 and 12,236 / 12,440
 
 
+def test_remainders_wider_than_a_byte():
+    # until 6b69bcb the linking pass kept the key remainders (< a + b) in a
+    # byte per voxel, and the config refused R > 63; they are now computed
+    # where the walk needs them.  Directions whose remainders need more than
+    # a byte (a + b or a + c > 128, as on a sphere of R >= 91), against the definition.
+    ijk, nq, crease, ids = random_scene(1)
+    # positive on the dominant axis, as direction_pairs gives them; every dominant axis
+    front = np.array([[100, 99, 3], [97, -5, 96], [-7, 90, -89], [95, -93, -94], [66, 64, 65], [-3, 99, 100]], np.int32)
+    offsets = np.concatenate([front, -front])
+    pick = np.stack([np.arange(len(front)), np.arange(len(front)) + len(front)], axis=1).astype(np.int32)
+    dims = np.array(ids.shape, np.int64)
+    children = build_octree(ijk, depth_for(dims))
+    entries, counts = trace_pairs(*neighbour_lists(children, depth_for(dims), dims, ijk, nq), dims, ijk, nq, crease,
+                                  offsets, pick, 0, len(pick), *axis_layouts(ijk, dims), 1)
+    occupied = ids >= 0
+    for j, (i, _) in enumerate(pick):
+        v = offsets[i].astype(np.int64)
+        a, b, c = sorted(np.abs(v).tolist(), reverse=True)
+        assert max(a + b, a + c) > 128
+        plus, minus = naive.parallel_line_hits(occupied, ids, ijk, nq, crease, tuple(int(c) for c in v))
+        stream = entries[j, : counts[j].sum()].astype(np.int64)
+        stream = np.where((stream >= 0) & (stream & BACK_HIT != 0), stream ^ BACK_HIT, stream)
+        dot = nq.astype(np.int64) @ v
+        side = dot[dot != 0]
+        for want, part in ((plus, stream[side > 0]), (minus, stream[side < 0])):
+            assert len(want) > 0 and part.tolist() == [want[x] for x in sorted(want)], v
+
+
 def test_thread_count_and_narrow_inputs_do_not_change_the_store():
     ijk, nq, crease, ids = random_scene(4)
     offsets, _ = discrete_sphere(5)
@@ -151,13 +189,11 @@ def test_thread_count_and_narrow_inputs_do_not_change_the_store():
     # the stage passes int16 copies of ijk and nq (half the memory traffic)
     dims = np.array(ids.shape, np.int64)
     pairs = direction_pairs(offsets)
-    counts = pair_counts(nq.astype(np.int16), offsets, pairs, 0, len(pairs))
-    starts, total = stream_starts(counts)
     children = build_octree(ijk, depth_for(dims))
-    narrow = trace_pairs(*neighbour_lists(children, depth_for(dims), dims, ijk, nq), dims, ijk.astype(np.int16),
-                         nq.astype(np.int16), crease, offsets, pairs, 0, len(pairs), *axis_layouts(ijk, dims),
-                         starts, total, 2)
-    assert np.array_equal(one, narrow)
+    narrow, counts = trace_pairs(*neighbour_lists(children, depth_for(dims), dims, ijk, nq), dims,
+                                 ijk.astype(np.int16), nq.astype(np.int16), crease, offsets, pairs, 0, len(pairs),
+                                 *axis_layouts(ijk, dims), 2)
+    assert np.array_equal(one, with_ends(narrow, counts))
 
 
 def test_closed_box_has_no_leaks():
@@ -187,12 +223,10 @@ def test_parallel_pass_is_integer_only():
     layout = axis_layouts(ijk, dims)
     offsets, _ = discrete_sphere(2)
     pairs = direction_pairs(offsets)
-    counts = pair_counts(nq, offsets, pairs, 0, len(pairs))
-    starts, total = stream_starts(counts)
     children = build_octree(ijk, 3)
     nb = neighbour_lists(children, 3, dims, ijk, nq)
     for fn, args in (
-        (trace_pairs, (*nb, dims, ijk, nq, crease, offsets, pairs, 0, len(pairs), *layout, starts, total, 1)),
+        (trace_pairs, (*nb, dims, ijk, nq, crease, offsets, pairs, 0, len(pairs), *layout, 1)),
     ):
         fresh = numba.njit(fn.py_func)
         fresh(*args)
@@ -207,8 +241,7 @@ def test_chunk_gather_equals_the_row_sweep():
     ijk, nq, crease, ids = random_scene(5)
     n = len(ijk)
     offsets, solid = discrete_sphere(4)
-    pairs, counts, entries, got = trace_all(ijk, nq, crease, ids.shape, offsets)
-    starts, _ = stream_starts(counts)
+    pairs, _, entries, got = trace_all(ijk, nq, crease, ids.shape, offsets)
     # rows are in sphere order of the front directions
     dots = nq.astype(np.int64) @ offsets.astype(np.int64).T  # (N, D)
     col = np.cumsum(dots > 0, axis=1) - 1
@@ -241,10 +274,7 @@ def test_chunk_gather_equals_the_row_sweep():
         own = np.zeros((2, n))
         half = len(pairs) // 2
         for t, (p0, p1) in enumerate(((0, half), (half, len(pairs)))):
-            c = pair_counts(nq, offsets, pairs, p0, p1)
-            st, total = stream_starts(c)
-            streams = entries[starts[p0] : starts[p0] + total]
-            stored, heads, shard_back = voxel_major(streams, st, nq, offsets, pairs, p0, p1, chunk, 2, solid)
+            stored, heads, shard_back = voxel_major(entries[p0:p1], nq, offsets, pairs, p0, p1, chunk, 2, solid)
             backs.append(shard_back)
             vv, ww = pair_weights(pairs, p0, p1, offsets, wdir)
             for k in range(len(heads)):
@@ -270,10 +300,10 @@ def test_voxel_major_is_each_voxels_row_in_pair_order():
     ijk, nq, crease, ids = random_scene(6)
     offsets, solid = discrete_sphere(5)
     pairs, counts, entries, got = trace_all(ijk, nq, crease, ids.shape, offsets)
-    starts, total = stream_starts(counts)
+    total = counts.sum()
     chunk = 53
-    stored, heads, back = voxel_major(entries, starts, nq, offsets, pairs, 0, len(pairs), chunk, 3, solid)
-    one = voxel_major(entries, starts, nq, offsets, pairs, 0, len(pairs), chunk, 1, solid)
+    stored, heads, back = voxel_major(entries, nq, offsets, pairs, 0, len(pairs), chunk, 3, solid)
+    one = voxel_major(entries, nq, offsets, pairs, 0, len(pairs), chunk, 1, solid)
     # whatever the thread count, bit for bit
     assert np.array_equal(one[0], stored) and np.array_equal(one[1], heads) and np.array_equal(one[2], back)
     # restated: walk the voxels, and for each the pairs in order, taking the

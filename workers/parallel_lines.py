@@ -33,9 +33,9 @@ Own-surface rule and first step.  The same rules as the walk, with the walk's
   neighbour facing the line most squarely (``workers.lines._blocking_neighbour``).
 
 Layout of the output (one shard = a batch of direction pairs).  The pass
-traces pair by pair (:func:`trace_pairs`: one stream a pair over every voxel
-not tangent to v, I(x, v) where ``v . nq_x > 0``, I(x, -v) where ``< 0``,
-a hit met from behind flagged by ``BACK_HIT``), and :func:`voxel_major`
+traces pair by pair (:func:`trace_pairs`: one stream a pair, in a row of N
+entries, over every voxel not tangent to v, I(x, v) where ``v . nq_x > 0``,
+I(x, -v) where ``< 0``, a hit met from behind flagged by ``BACK_HIT``), and :func:`voxel_major`
 then turns the streams into the stored layout: for each voxel x in id
 order, its entries for the shard's pairs in pair order (the pairs with
 ``v . nq_x != 0``, the flags stripped), so a shard row is the walk's rows cut
@@ -105,6 +105,9 @@ def axis_layouts(ijk, dims):
     row_start : (3, R + 1) int32, first position of each row (padded with N)
     row_b : (3, R) int32, p_B of each row
     slab_row : (3, max(dims) + 1) int32, first row of each slab p_A (all slabs, empty ones too)
+    order_c : (3, N) int16 (int32 for a grid side of 2**15 or more), p_C of
+        each voxel in that order: the linking pass reads it in a run instead
+        of ijk at random (a tenth off its time at the paper's scale)
     """
     ijk = np.asarray(ijk, np.int64)
     n = len(ijk)
@@ -132,7 +135,11 @@ def axis_layouts(ijk, dims):
         row_b[a, : len(bs[a])] = bs[a]
         # slabs past the last voxel point at the row count of this axis
         slab_row[a] = np.minimum(slab_row[a], len(starts[a]) - 1)
-    return np.ascontiguousarray(np.stack(orders)), row_start, row_b, np.ascontiguousarray(slab_row)
+    order = np.ascontiguousarray(np.stack(orders))
+    order_c = np.zeros(order.shape, np.int16 if max(dims) < 2**15 else np.int32)
+    for a in range(3):
+        order_c[a] = ijk[order[a], 2 if a < 2 else 1]  # C: the larger of the other two axes
+    return order, row_start, row_b, np.ascontiguousarray(slab_row), order_c
 
 
 @kernel(inline="always")
@@ -166,22 +173,19 @@ def line_frame(v0, v1, v2):
 
 
 @kernel
-def link_lines(v0, v1, v2, dims, ijk, order, row_start, row_b, slab_row, last, nxt, prv, rem):
+def link_lines(v0, v1, v2, dims, order, row_start, row_b, slab_row, order_c, last, nxt, prv):
     """Link every voxel to its neighbours on its line of direction v (one O(N) pass).
 
     Parameters
     ----------
     v0, v1, v2 : int, the direction, positive on its dominant axis
-    dims : (3,) int64 grid shape; ijk : (N, 3) int32
-    order, row_start, row_b, slab_row : the layout of the dominant axis (see :func:`axis_layouts`)
+    dims : (3,) int64 grid shape
+    order, row_start, row_b, slab_row, order_c : the layout of the dominant
+        axis (see :func:`axis_layouts`)
     last : (L,) int32 scratch, L >= (dims_A + dims_B + 2) * (dims_A + dims_C + 2)
     nxt, prv : (N,) int32, out: next / previous voxel on the line, -1 at its ends
-    rem : (N, 2) int8 (or wider), out: ``r1, r2``, the remainders of the two key
-        divisions (``0 <= r1 < a + b``), from which :func:`_next_code` walks
-        the line cell by cell
     """
     A, B, C, a, b, c, sB, sC = line_frame(v0, v1, v2)
-    iC = index(C)
     w1 = a + b
     w2 = a + c
     dA = dims[A]
@@ -219,7 +223,6 @@ def link_lines(v0, v1, v2, dims, ijk, order, row_start, row_b, slab_row, last, n
             row = r_lo + rr if sB > 0 else r_hi - 1 - rr
             qb = index(row_b[row])
             k1 = key1[qb]
-            r1 = rem1[qb]
             e_lo = row_start[row]
             e_hi = row_start[row + 1]
             base = (k1 - k1_lo) * n2 - k2_lo
@@ -227,18 +230,13 @@ def link_lines(v0, v1, v2, dims, ijk, order, row_start, row_b, slab_row, last, n
                 e = e_lo + ee if sC > 0 else e_hi - 1 - ee
                 y = order[index(e)]
                 iy = index(y)
-                qc = index(ijk[iy, iC])
-                k2 = key2[qc]
-                r2 = rem2[qc]
-                line = index(base + k2)
+                line = index(base + key2[index(order_c[index(e)])])
                 p = last[line]
                 prv[iy] = p
                 nxt[iy] = -1
                 if p >= 0:
                     nxt[index(p)] = y
                 last[line] = y
-                rem[iy, 0] = r1
-                rem[iy, 1] = r2
 
 
 @kernel(inline="always")
@@ -259,6 +257,22 @@ def _next_slab_keys(key, rem, grow, width):
             r -= width
             key[q] += 1
         rem[q] = r
+
+
+@kernel(inline="always")
+def remainders(p0, p1, p2, A, B, C, a, b, c, sB, sC):
+    """``r1, r2``: the remainders of cell p's two line keys (``0 <= r1 < a + b``, ``0 <= r2 < a + c``).
+
+    ``g1 = b u_A - a u_B = (a + b) k1 + r1``, ``g2 = c u_A - a u_C = (a + c)
+    k2 + r2`` (floor division), from which :func:`_next_code` walks the
+    line cell by cell.  Two divisions: only the walk near x needs them, and
+    about one entry in five walks (the linking pass kept them for every voxel,
+    a write at random per voxel and direction pair).
+    """
+    pA = p0 if A == 0 else (p1 if A == 1 else p2)
+    pB = p0 if B == 0 else (p1 if B == 1 else p2)
+    pC = p0 if C == 0 else (p1 if C == 1 else p2)
+    return (b * pA - a * sB * pB) % (a + b), (c * pA - a * sC * pC) % (a + c)
 
 
 @kernel(inline="always")
@@ -295,7 +309,7 @@ def _move_rem(code, forward, r1, r2, a, b, c):
 
 
 @kernel(inline="always")
-def _resolve(x, forward, v0, v1, v2, link, rem, ijk, nq, crease, nb_start, nb_ids, A, B, C, a, b, c, sB, sC):
+def _resolve(x, forward, v0, v1, v2, link, ijk, nq, crease, nb_start, nb_ids, A, B, C, a, b, c, sB, sC):
     # I(x, v) from the links of x's line (see the module docstring).
     ix = index(x)
     x0, x1, x2, n0, n1, n2 = voxel_at(x, ijk, nq)
@@ -318,8 +332,7 @@ def _resolve(x, forward, v0, v1, v2, link, rem, ijk, nq, crease, nb_start, nb_id
     threshold = r1 = r2 = nA = nB = nC = np.int64(0)
     if walk:
         threshold = np.int64(0 if crease[ix] else -NORMAL_SCALE)
-        r1 = np.int64(rem[ix, 0])
-        r2 = np.int64(rem[ix, 1])
+        r1, r2 = remainders(x0, x1, x2, A, B, C, a, b, c, sB, sC)
         # In the line's frame (u = s * p: A, B, C with v's signs), where a step
         # is +-1 on one axis (or +-(B - C)).  nA, nB, nC: x's normal in that frame.
         nA = n0 if A == 0 else (n1 if A == 1 else n2)
@@ -495,105 +508,82 @@ def _neighbour(children, depth, dims, ijk, nq, x, d):
 
 
 @kernel(parallel=True)
-def pair_counts(nq, offsets, pairs, p0, p1):
-    """Entries of each direction of pairs ``p0 .. p1-1``: ``(P, 2) int64``, front voxels of v and of -v."""
-    n = nq.shape[0]
-    out = np.zeros((p1 - p0, 2), np.int64)
-    for j in prange(p1 - p0):
-        d = pairs[p0 + j, 0]
-        v0 = np.int64(offsets[d, 0])
-        v1 = np.int64(offsets[d, 1])
-        v2 = np.int64(offsets[d, 2])
-        cp = 0
-        cm = 0
-        for x in range(n):
-            ix = index(x)
-            dot = v0 * nq[ix, 0] + v1 * nq[ix, 1] + v2 * nq[ix, 2]
-            if dot > 0:
-                cp += 1
-            elif dot < 0:
-                cm += 1
-        out[j, 0] = cp
-        out[j, 1] = cm
-    return out
-
-
-@kernel(parallel=True)
 def trace_pairs(nb_start, nb_ids, dims, ijk, nq, crease, offsets, pairs, p0, p1, order, row_start, row_b, slab_row,
-                starts, total, threads):
+                order_c, threads):
     """Visibility entries of direction pairs ``p0 .. p1-1`` (one shard).
 
     Parameters
     ----------
     nb_start, nb_ids : occupied 26-neighbours, from :func:`neighbour_lists`
-    dims : (3,) int64; ijk, nq : (N, 3) int32; crease : (N,) int8
+    dims : (3,) int64; ijk, nq : (N, 3) int32 (or int16); crease : (N,) int8
     offsets : (D, 3) int32 directions; pairs : (P, 2) int32 from :func:`direction_pairs`
-    order, row_start, row_b, slab_row : from :func:`axis_layouts`
-    starts : (p1 - p0,) int64, first entry of each pair's stream in the output,
-        from :func:`stream_starts`; total : int, all entries
+    order, row_start, row_b, slab_row, order_c : from :func:`axis_layouts`
     threads : int, pairs are dealt round-robin to this many workers, each
         with its own scratch (deterministic output whatever the scheduling)
 
     Returns
     -------
-    entries : (total,) int32, see the module docstring: hit ids, with
-        ``BACK_HIT`` set on the hits a line meets from behind, or MISS.
+    entries : (p1 - p0, N) int32, pair j's stream in the first
+        ``counts[j].sum()`` places of row j (see the module docstring): hit
+        ids, with ``BACK_HIT`` set on the hits a line meets from behind, or
+        MISS.  A row of N holds any pair's stream (a voxel has at most one
+        entry a pair), so the streams need no count beforehand: a pass of
+        its own over every voxel and pair took 2 ns an entry, 4% of the pass.
+    counts : (p1 - p0, 2) int64, the entries of v and of -v (front voxels
+        ``v . nq > 0`` and ``< 0``) of each pair
     """
     n = ijk.shape[0]
     npairs = p1 - p0
-    entries = np.empty(total, np.int32)
+    entries = np.empty((npairs, n), np.int32)
+    counts = np.zeros((npairs, 2), np.int64)
     lines_cap = (dims[0] + dims[1] + dims[2] + 2) ** 2
     for t in prange(threads):
         last = np.empty(lines_cap, np.int32)
         nxt = np.empty(n, np.int32)
         prv = np.empty(n, np.int32)
-        rem = np.empty((n, 2), np.int8)  # 0 <= r < a + b <= 2 R: a byte for R <= 63
         for j in range(t, npairs, threads):
             d = pairs[p0 + j, 0]
             v0 = np.int64(offsets[d, 0])
             v1 = np.int64(offsets[d, 1])
             v2 = np.int64(offsets[d, 2])
             A, B, C, a, b, c, sB, sC = line_frame(v0, v1, v2)
-            link_lines(v0, v1, v2, dims, ijk, order[A], row_start[A], row_b[A], slab_row[A], last, nxt, prv, rem)
-            pos = starts[j]
+            link_lines(v0, v1, v2, dims, order[A], row_start[A], row_b[A], slab_row[A], order_c[A], last, nxt, prv)
+            pos = 0
+            front = 0
             for x in range(n):
                 ix = index(x)
                 dot = v0 * nq[ix, 0] + v1 * nq[ix, 1] + v2 * nq[ix, 2]
                 if dot > 0:
-                    h = _resolve(x, True, v0, v1, v2, nxt, rem, ijk, nq, crease, nb_start, nb_ids, A, B, C,
+                    h = _resolve(x, True, v0, v1, v2, nxt, ijk, nq, crease, nb_start, nb_ids, A, B, C,
                                  a, b, c, sB, sC)
-                    entries[index(pos)] = h
+                    entries[j, index(pos)] = h
                     pos += 1
+                    front += 1
                 elif dot < 0:
-                    h = _resolve(x, False, -v0, -v1, -v2, prv, rem, ijk, nq, crease, nb_start, nb_ids, A, B, C,
+                    h = _resolve(x, False, -v0, -v1, -v2, prv, ijk, nq, crease, nb_start, nb_ids, A, B, C,
                                  a, b, c, sB, sC)
-                    entries[index(pos)] = h
+                    entries[j, index(pos)] = h
                     pos += 1
-    return entries
-
-
-def stream_starts(counts):
-    """``(starts (P,) int64, total)``: first entry of each pair's stream in a shard, from :func:`pair_counts`."""
-    per_pair = np.asarray(counts, np.int64).reshape(-1, 2).sum(axis=1)
-    starts = np.concatenate([[0], np.cumsum(per_pair)[:-1]]).astype(np.int64) if len(per_pair) else per_pair
-    return starts, int(per_pair.sum())
+            counts[j, 0] = front
+            counts[j, 1] = pos - front
+    return entries, counts
 
 
 @kernel(parallel=True)
-def voxel_major(entries, starts, nq, offsets, pairs, p0, p1, chunk, threads, solid_angle):
+def voxel_major(entries, nq, offsets, pairs, p0, p1, chunk, threads, solid_angle):
     """The stored layout of a shard from the pair streams of :func:`trace_pairs`, and its back-hit weights.
 
     Parameters
     ----------
-    entries : (E,) int32, the streams (``BACK_HIT`` flags included)
-    starts : (p1 - p0,) int64, from :func:`stream_starts`
+    entries : (p1 - p0, >= N) int32, the streams of :func:`trace_pairs`, one
+        a row (``BACK_HIT`` flags included)
     nq : (N, 3) int, offsets : (D, 3) int32, pairs : (P, 2) int32
     chunk : int, entries per stored chunk; threads : int, voxel ranges transposed in parallel
     solid_angle : (D,) float64 sr, the directions' weights A(v)
 
     Returns
     -------
-    rows : (E,) int32, for each voxel in id order its entries for pairs
+    rows : (E,) int32, all the streams' entries: for each voxel in id order its entries for pairs
         ``p0 .. p1-1`` with ``v . nq_x != 0``, in pair order.
     heads : (ceil(E / chunk), 2) int64, for each chunk the voxel of its first
         entry and how many of that voxel's entries lie in earlier chunks.
@@ -630,16 +620,17 @@ def voxel_major(entries, starts, nq, offsets, pairs, p0, p1, chunk, threads, sol
     total = row_start[n]
     rows = np.empty(total, np.int32)
     back = np.zeros(n)
-    # Voxels in blocks whose rows fill about 1 MB, and in each block the
+    # Voxels in blocks whose rows fill about 256 kB, and in each block the
     # pairs one after the other: each pair's entries are read in a run and
     # written into rows that stay in cache (7% faster than running over the
     # voxels with all m streams in step, at scale 1/8: 0.17 s a shard of
-    # 167 pairs on 2 threads, against 1.3 s for tracing it).
-    block = max(64, (1 << 18) // max(m, 1))
+    # 167 pairs on 2 threads, against 1.3 s for tracing it).  A quarter of the
+    # 1 MB it was until 6b69bcb: the block and the streams' runs then fit this
+    # machine's 1 MB L2 (scale 1, 34 pairs: 6.7-7.0 ns an entry against 7.1-7.3).
+    block = max(64, (1 << 16) // max(m, 1))
     for t in prange(threads):
-        pos = np.empty(m, np.int64)  # next entry of each stream, from this range's first voxel on
+        pos = np.zeros(m, np.int64)  # next entry of each stream, from this range's first voxel on
         for j in range(m):
-            pos[j] = starts[j]
             for u in range(t):
                 pos[j] += per_range[u, j]
         fill = np.empty(block, np.int64)
@@ -664,7 +655,7 @@ def voxel_major(entries, starts, nq, offsets, pairs, p0, p1, chunk, threads, sol
                     dot = vv[ij, 0] * nq[ix, 0] + vv[ij, 1] * nq[ix, 1] + vv[ij, 2] * nq[ix, 2]
                     if dot != 0:
                         f = index(x - xb)
-                        y = entries[index(pos[ij])]
+                        y = entries[ij, index(pos[ij])]
                         if y >= 0 and y & BACK_HIT:
                             # the entry is I(x, v) where v . n_x > 0, I(x, -v) where < 0
                             y ^= BACK_HIT
