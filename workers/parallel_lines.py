@@ -107,7 +107,7 @@ def axis_layouts(ijk, dims):
     slab_row : (3, max(dims) + 1) int32, first row of each slab p_A (all slabs, empty ones too)
     order_c : (3, N) int16 (int32 for a grid side of 2**15 or more), p_C of
         each voxel in that order: the linking pass reads it in a run instead
-        of ijk at random (a tenth off its time at the paper's scale)
+        of ijk at random (the trace 7% faster at the paper's scale)
     """
     ijk = np.asarray(ijk, np.int64)
     n = len(ijk)
