@@ -33,15 +33,16 @@ from workers import jit, parallel_lines as pl
 @click.argument("job_dir", type=click.Path(exists=True, file_okay=False))
 @click.option("--threads", default=1, show_default=True, help="numba threads of the kernels")
 @click.option("--rounds", default=1, show_default=True, help="times over the 9 shards")
-@click.option("--pairs", default=0, show_default=True, help="direction pairs a shard; 0: the store's pairs_per_shard")
-def main(job_dir, threads, rounds, pairs):
+@click.option("--pairs", "shard_pairs", default=0, show_default=True,
+              help="direction pairs a shard; 0: the store's pairs_per_shard")
+def main(job_dir, threads, rounds, shard_pairs):
     threads = jit.set_threads(threads)
     store = os.path.join(job_dir, "store.zarr")
     group = zarr.open_group(store, mode="r")
     if "visibility/lines" not in group:
         raise click.UsageError(f"{job_dir}: not a parallel-lines job")
     key = group["visibility/lines"].attrs["key"]
-    width = pairs or int(group["visibility/lines"].attrs["pairs_per_shard"])
+    width = shard_pairs or int(group["visibility/lines"].attrs["pairs_per_shard"])
     nb, dims, ijk, nq, crease, offsets, pairs, layout, solid = stages._lines_inputs(store, key)
     axis = np.array([pl.line_frame(*offsets[pairs[j, 0]].astype(np.int64))[0] for j in range(len(pairs))])
     shards = []

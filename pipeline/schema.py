@@ -86,9 +86,11 @@ def back_weight_codec():
 
     The parallel store writes one row of N float32 a shard, and its shard
     task is on the visibility stage's critical path.  A row of the living
-    room at scale 1 (N = 984,721, one thread, 12-18): zstd 1 encodes it in
-    15 ms at 2.61x, zstd 3 (``small_codec``) in 38 ms at 2.81x, lz4 in 6 ms
-    at 1.97x.  Level 1 saves 3 s of task time in the stage's 136 shards for
-    14 MB more on disk; the array is read once, by the buried test.
+    room at scale 1 (N = 984,721, one thread, 12-18, a scratch timing of the
+    codec alone): zstd 1 encodes it in 15 ms at 2.61x, zstd 3
+    (``small_codec``) in 38 ms at 2.81x, lz4 in 6 ms at 1.97x.  Level 1
+    saves 3 s of task time in the stage's 136 shards for 12 MB more on disk
+    (204 against 192 MB, ``du`` of two scale-1 stores); the array is read
+    once, by the buried test.
     """
     return BloscCodec(cname="zstd", clevel=1, shuffle=BloscShuffle.shuffle)

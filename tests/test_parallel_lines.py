@@ -158,26 +158,18 @@ def test_remainders_wider_than_a_byte():
     # where the walk needs them.  Directions whose remainders need more than
     # a byte (a + b or a + c > 128, as on a sphere of R >= 91), against the definition.
     ijk, nq, crease, ids = random_scene(1)
-    # positive on the dominant axis, as direction_pairs gives them; every dominant axis
+    # positive on the dominant axis, so direction_pairs pairs each with its opposite; every dominant axis
     front = np.array([[100, 99, 3], [97, -5, 96], [-7, 90, -89], [95, -93, -94], [66, 64, 65], [-3, 99, 100]], np.int32)
     offsets = np.concatenate([front, -front])
-    pick = np.stack([np.arange(len(front)), np.arange(len(front)) + len(front)], axis=1).astype(np.int32)
-    dims = np.array(ids.shape, np.int64)
-    children = build_octree(ijk, depth_for(dims))
-    entries, counts = trace_pairs(*neighbour_lists(children, depth_for(dims), dims, ijk, nq), dims, ijk, nq, crease,
-                                  offsets, pick, 0, len(pick), *axis_layouts(ijk, dims), 1)
+    pairs, counts, _, got = trace_all(ijk, nq, crease, ids.shape, offsets, threads=1)
+    assert pairs[:, 0].tolist() == list(range(len(front)))
     occupied = ids >= 0
-    for j, (i, _) in enumerate(pick):
-        v = offsets[i].astype(np.int64)
-        a, b, c = sorted(np.abs(v).tolist(), reverse=True)
+    for j, (i, _) in enumerate(pairs):
+        a, b, c = sorted(np.abs(offsets[i]).tolist(), reverse=True)
         assert max(a + b, a + c) > 128
-        plus, minus = naive.parallel_line_hits(occupied, ids, ijk, nq, crease, tuple(int(c) for c in v))
-        stream = entries[j, : counts[j].sum()].astype(np.int64)
-        stream = np.where((stream >= 0) & (stream & BACK_HIT != 0), stream ^ BACK_HIT, stream)
-        dot = nq.astype(np.int64) @ v
-        side = dot[dot != 0]
-        for want, part in ((plus, stream[side > 0]), (minus, stream[side < 0])):
-            assert len(want) > 0 and part.tolist() == [want[x] for x in sorted(want)], v
+        plus, minus = naive.parallel_line_hits(occupied, ids, ijk, nq, crease, tuple(int(c) for c in offsets[i]))
+        for k, want in ((0, plus), (1, minus)):
+            assert len(want) > 0 and got[j, k].tolist() == [want[x] for x in sorted(want)], (offsets[i], k)
 
 
 def test_thread_count_and_narrow_inputs_do_not_change_the_store():

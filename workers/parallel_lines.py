@@ -626,7 +626,8 @@ def voxel_major(entries, nq, offsets, pairs, p0, p1, chunk, threads, solid_angle
     # voxels with all m streams in step, at scale 1/8: 0.17 s a shard of
     # 167 pairs on 2 threads, against 1.3 s for tracing it).  A quarter of the
     # 1 MB it was until 6b69bcb: the block and the streams' runs then fit this
-    # machine's 1 MB L2 (scale 1, 34 pairs: 6.7-7.0 ns an entry against 7.1-7.3).
+    # machine's 1 MB L2 (scale 1, one shard of 34 pairs, a scratch timing: 6.7-7.0
+    # ns an entry against 7.1-7.3).
     block = max(64, (1 << 16) // max(m, 1))
     for t in prange(threads):
         pos = np.zeros(m, np.int64)  # next entry of each stream, from this range's first voxel on
