@@ -161,7 +161,7 @@ def test_remainders_wider_than_a_byte():
     # positive on the dominant axis, so direction_pairs pairs each with its opposite; every dominant axis
     front = np.array([[100, 99, 3], [97, -5, 96], [-7, 90, -89], [95, -93, -94], [66, 64, 65], [-3, 99, 100]], np.int32)
     offsets = np.concatenate([front, -front])
-    pairs, counts, _, got = trace_all(ijk, nq, crease, ids.shape, offsets, threads=1)
+    pairs, _, _, got = trace_all(ijk, nq, crease, ids.shape, offsets, threads=1)
     assert pairs[:, 0].tolist() == list(range(len(front)))
     occupied = ids >= 0
     for j, (i, _) in enumerate(pairs):
