@@ -39,6 +39,7 @@ from workers.coverage import crease_normals, outline_coverage
 from workers.octree import build_octree, depth_for, morton_order
 from workers.accelerate import anderson_mix, extrapolate, ratio_bounds, remaining_error
 from workers.propagate import direction_weights, gauss_seidel_rows, jacobi_rows, weight_scales
+from workers.silhouette import open_sides
 from workers.sphere import direction_solid_angles, discrete_sphere
 from workers.buried import back_weight_rows, buried_voxels
 from workers.visibility import front_counts, trace_rows
@@ -46,9 +47,9 @@ from workers.voxelize import outline_edges, voxelize
 
 # Bump when the line walk or its own-surface rule changes: stores traced by
 # an older walk must not be reused.
-VISIBILITY_VERSION = "walk-5"  # 5: visibility/back_weight
+VISIBILITY_VERSION = "walk-6"  # 5: visibility/back_weight; 6: lines into a solid see x (workers.lines.into_solid)
 # The same for the parallel-lines pass (workers/parallel_lines.py).
-PARALLEL_VERSION = "parallel-5"  # 4: voxel-major rows, visibility/line_heads; 5: back_weight
+PARALLEL_VERSION = "parallel-6"  # 4: voxel-major rows, visibility/line_heads; 5: back_weight; 6: into_solid
 # Parallel method, pairs_per_shard = 0: about this many entries per task
 # (128 MB of int32 before compression), so a task's output fits in memory
 # next to the scene while a shard still takes seconds, not minutes.  Twice
@@ -721,7 +722,7 @@ class Radiosity:
     resumed_from: int
 
 
-def propagation_key(vox: Voxels, vis: Visibility, config: JobConfig) -> str:
+def propagation_key(vox: Voxels, vis: Visibility, config: JobConfig, open_sides: bool = False) -> str:
     p = config.propagation
     return _digest(
         vis.key, vox.material, vox.reflectance, vox.exitance, vox.emission_weight, config.scene.background, p.method,
@@ -734,6 +735,8 @@ def propagation_key(vox: Voxels, vis: Visibility, config: JobConfig) -> str:
         ("error_scale", "reflected"),
         # the lines that escape at a solid's foot keep their hits (workers.buried, 12-17, second change)
         ("buried", "partial"),
+        # emitters with open cube sides (workers.silhouette, 12-18); jobs without keep their keys
+        *([("emitter_sides", "open")] if open_sides else []),
     )
 
 
@@ -753,7 +756,21 @@ def propagation_stage(config: JobConfig, job: JobDir, vox: Voxels, vis: Visibili
     # contraction factor of one sweep: the bound on the remaining error uses it
     q = float(np.max(rho.max(axis=1) * (1.0 if p.normalize_weights else sums))) if n else 0.0
 
-    key = propagation_key(vox, vis, config)
+    # emitter voxels whose cube sides stand out of their surface (a light smaller
+    # than a voxel, a floating panel's edge): the sweeps take their emitted
+    # light only through the surface's projected area (workers.silhouette)
+    emit_sweep, any_open = emit, False
+    if n and (emit > 0).any():
+        t0 = time.perf_counter()
+        sides = open_sides(vox.ijk, vox.nq, vox.children, vox.depth, (emit.max(axis=1) > 0) & (vox.crease == 0))
+        any_open = bool(sides.any())
+        if any_open:
+            taken = _open_side_light(job, vox, vis, wdir, emit, sides, buried)
+            emit_sweep = emit + rho * scale[:, None] * taken
+            say(f"propagate    {int(np.count_nonzero(sides))} emitter voxels with open sides: their light through the "
+                f"sides taken off the receivers in a pass over the store, {time.perf_counter() - t0:.1f}s", verbose)
+
+    key = propagation_key(vox, vis, config, any_open)
     start = load_checkpoint(job, key, n)
     if start:
         it0, state, history = start
@@ -762,9 +779,9 @@ def propagation_stage(config: JobConfig, job: JobDir, vox: Voxels, vis: Visibili
     else:
         it0, b, delta_prev, history = 0, emit.copy(), None, []
     if vis.method == "parallel":
-        sweep, what = _lines_sweep(job, vox, vis, wdir, scale, emit, rho, background, buried)
+        sweep, what = _lines_sweep(job, vox, vis, wdir, scale, emit_sweep, rho, background, buried)
     else:
-        sweep, what = _rows_sweep(job, vox, vis, p.method, wdir, scale, emit, rho, background, buried)
+        sweep, what = _rows_sweep(job, vox, vis, p.method, wdir, scale, emit_sweep, rho, background, buried)
     accel = f", Anderson mixing of depth {p.anderson}" if p.anderson else (", extrapolating" if p.extrapolate else "")
     say(
         f"propagate    {p.method}, {what} per sweep, {int(np.count_nonzero(buried))} voxels inside solids, contraction <= {q:.4f}, "
@@ -988,63 +1005,114 @@ def line_chunks(vis: Visibility, chunk: int):
     return shards, work
 
 
+class _LineChunks:
+    """The parallel store's chunks in write order, each decoded by one of ``threads`` threads.
+
+    ``run(visit)`` calls ``visit(t, s, rows, n_k, head)`` for every chunk:
+    thread t decodes every T-th chunk into its own buffer and the visit uses
+    it at once, while it is still in cache, so the decoded store is not
+    written out to memory and read back (4 bytes an entry each way).  Blosc
+    and the kernels both release the GIL, so the threads run on all cores.
+    Chunks are dealt, not claimed: which thread handles which chunk (and so
+    the rounding of what each thread accumulates) must not depend on timing
+    (resumed jobs end bit for bit).
+    """
+
+    def __init__(self, job, vis):
+        self.lines = job.open_store()["visibility/lines"]
+        self.vis = vis
+        self.chunk = self.lines.chunks[1]
+        self.shards, self.work = line_chunks(vis, self.chunk)
+        self.threads = max(1, min(os.cpu_count() or 1, len(self.work)))
+        self.folder = job.store_path / "visibility" / "lines" / "c"
+        self.codec = _blosc_for(self.lines)
+        # each thread's buffers, kept from sweep to sweep (decoding into fresh
+        # memory is slower, page faults included): the decoded chunk, and the
+        # compressed bytes (``_read_into_reused`` grows ``.buf`` when needed)
+        self.outs = [np.empty(self.chunk, np.int32) for _ in range(self.threads)]
+        self.inputs = [types.SimpleNamespace(buf=None) for _ in range(self.threads)]
+
+    def _worker(self, t, visit):
+        out = self.outs[t]
+        for i in range(t, len(self.work), self.threads):
+            s, k, n_k = self.work[i]
+            path = self.folder / str(s) / str(k)
+            if self.codec is not None and path.is_file():
+                self.codec.decode(_read_into_reused(path, self.inputs[t]), out=out)
+                rows = out
+            else:  # stored some other way (or a chunk zarr left unwritten): through zarr
+                rows = np.asarray(self.lines[s, k * self.chunk : k * self.chunk + n_k])
+            visit(t, s, rows, n_k, self.vis.heads[s, k])
+
+    def run(self, visit):
+        with concurrent.futures.ThreadPoolExecutor(max_workers=self.threads) as pool:
+            for f in [pool.submit(self._worker, t, visit) for t in range(self.threads)]:
+                f.result()
+
+
 def _lines_sweep(job, vox, vis, wdir, scale, emit, rho, background, buried):
     """One Jacobi sweep over the parallel store, chunk by chunk in write order: ``sweep(b) -> b_new``."""
     from workers.propagate import finish_jacobi, gather_chunk, pair_weights
 
-    lines = job.open_store()["visibility/lines"]
-    pps = vis.pairs_per_shard
-    chunk = lines.chunks[1]
-    shards, work = line_chunks(vis, chunk)
-    weights = [pair_weights(vis.pairs, p0, p1, vis.offsets, wdir) for p0, p1 in shards]
-    threads = max(1, min(os.cpu_count() or 1, len(work)))
-    folder = job.store_path / "visibility" / "lines" / "c"
-    codec = _blosc_for(lines)
+    chunks = _LineChunks(job, vis)
+    pps, threads = vis.pairs_per_shard, chunks.threads
+    weights = [pair_weights(vis.pairs, p0, p1, vis.offsets, wdir) for p0, p1 in chunks.shards]
     acc = np.zeros((threads, vox.n, 3))
     own = np.zeros((threads, vox.n))  # weight of the lines of buried voxels that see the voxel itself
     nq = vox.nq.astype(np.int16)  # read once per chunk: half the bytes
     ijk = np.ascontiguousarray(vox.ijk)  # read only on the rows of voxels at a solid's foot
-    # each thread's buffers, kept from sweep to sweep (decoding into fresh
-    # memory is slower, page faults included): the decoded chunk, and the
-    # compressed bytes (``_read_into_reused`` grows ``.buf`` when needed)
-    outs = [np.empty(chunk, np.int32) for _ in range(threads)]
-    inputs = [types.SimpleNamespace(buf=None) for _ in range(threads)]
     wbufs = [np.empty(max(1, pps), np.float64) for _ in range(threads)]  # a row's weights
     ibufs = [np.empty(max(1, pps), np.int64) for _ in range(threads)]  # and the pair of each entry
-
-    def worker(t, b):
-        # Thread t takes every T-th chunk in write order, decodes each into
-        # its own buffer and gathers it at once, while it is still in cache:
-        # the decoded store is not written out to memory and read back (4
-        # bytes an entry each way).  Blosc and the kernel both release the
-        # GIL, so the threads run on all cores.  Chunks are dealt, not
-        # claimed: which slab of acc adds which chunk, and so the rounding
-        # of B, must not depend on timing (resumed jobs end bit for bit).
-        out = outs[t]
-        for i in range(t, len(work), threads):
-            s, k, n_k = work[i]
-            path = folder / str(s) / str(k)
-            if codec is not None and path.is_file():
-                codec.decode(_read_into_reused(path, inputs[t]), out=out)
-                rows = out
-            else:  # stored some other way (or a chunk zarr left unwritten): through zarr
-                rows = np.asarray(lines[s, k * chunk : k * chunk + n_k])
-            vv, ww = weights[s]
-            head = vis.heads[s, k]
-            gather_chunk(rows, n_k, int(head[0]), int(head[1]), vv, ww, nq, ijk, b, background, buried, acc[t], own[t],
-                         wbufs[t], ibufs[t])
 
     def sweep(b):
         acc[...] = 0.0
         own[...] = 0.0
-        with concurrent.futures.ThreadPoolExecutor(max_workers=threads) as pool:
-            for f in [pool.submit(worker, t, b) for t in range(threads)]:
-                f.result()
+
+        def visit(t, s, rows, n_k, head):
+            vv, ww = weights[s]
+            gather_chunk(rows, n_k, int(head[0]), int(head[1]), vv, ww, nq, ijk, b, background, buried, acc[t], own[t],
+                         wbufs[t], ibufs[t])
+
+        chunks.run(visit)
         b_new = np.empty_like(b)
         finish_jacobi(acc, own, emit, rho, scale, b_new)
         return b_new
 
-    return sweep, f"{len(shards)} shards of {pps} direction pairs ({len(work)} chunks)"
+    return sweep, f"{len(chunks.shards)} shards of {pps} direction pairs ({len(chunks.work)} chunks)"
+
+
+def _open_side_light(job, vox, vis, wdir, emit, sides, buried):
+    """``(N, 3)``: minus the emitted light each voxel's lines take through open cube sides (``workers.silhouette``).
+
+    One pass over the visibility store in write order, as a sweep reads it,
+    in the units of the sweeps' gather (before the per-voxel factor).
+    """
+    from workers.propagate import pair_weights
+    from workers.silhouette import open_side_chunk, open_side_rows
+
+    n = vox.n
+    if vis.method != "parallel":
+        hits = job.open_store()["visibility/hits"]
+        chunk = hits.chunks[0]
+        out = np.zeros((n, 3))
+        read = lambda c: np.asarray(hits[c * chunk : min(n, (c + 1) * chunk)])  # noqa: E731
+        for c, rows in _prefetched(read, math.ceil(n / chunk) if n else 0):
+            open_side_rows(rows, c * chunk, vox.nq, vox.ijk, vis.offsets, wdir, emit, sides, buried, out)
+        return out
+    chunks = _LineChunks(job, vis)
+    pps = max(1, vis.pairs_per_shard)
+    weights = [pair_weights(vis.pairs, p0, p1, vis.offsets, wdir) for p0, p1 in chunks.shards]
+    outs = np.zeros((chunks.threads, n, 3))
+    nq = vox.nq.astype(np.int16)
+    ijk = np.ascontiguousarray(vox.ijk)
+    bufs = [(np.empty(pps, np.float64), np.empty(pps, np.int64)) for _ in range(chunks.threads)]
+
+    def visit(t, s, rows, n_k, head):
+        vv, ww = weights[s]
+        open_side_chunk(rows, n_k, int(head[0]), int(head[1]), vv, ww, nq, ijk, emit, sides, buried, outs[t], *bufs[t])
+
+    chunks.run(visit)
+    return outs.sum(axis=0)
 
 
 # ----------------------------------------------------------------------------

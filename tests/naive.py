@@ -80,7 +80,8 @@ def own_surface(ijk, nq, x, y, v):
 def blocking_neighbour(occupied, ids, ijk, nq, x, v):
     """The occupied 26-neighbour of x facing direction v most squarely, x itself if none.
 
-    Smallest v . n_y < 0, scan order d0, d1, d2 in -1..1, strict improvement.
+    Smallest v . n_y < 0, scan order d0, d1, d2 in -1..1, strict improvement,
+    among the neighbours y that x does not lie behind ((y - x) . n_y <= 0).
     """
     dims = occupied.shape
     p = tuple(int(t) for t in ijk[x])
@@ -90,9 +91,17 @@ def blocking_neighbour(occupied, ids, ijk, nq, x, v):
         if not all(0 <= y[k] < dims[k] for k in range(3)) or not occupied[y] or ids[y] == x:
             continue
         dot = sum(v[k] * int(nq[ids[y]][k]) for k in range(3))
-        if dot < best_dot:
+        behind = sum(d[k] * int(nq[ids[y]][k]) for k in range(3)) > 0  # x lies behind y's face
+        if dot < best_dot and not behind:
             best, best_dot = int(ids[y]), dot
     return best
+
+
+def into_solid(ijk, nq, x, y, v, anchor):
+    """x where the line from x meets y from behind next to its anchor (x or the last own-surface voxel passed), else y."""
+    back = sum(v[k] * int(nq[y][k]) for k in range(3)) > 0
+    near = max(abs(int(ijk[y][k]) - int(anchor[k])) for k in range(3)) <= 1
+    return x if back and near else y
 
 
 def first_hit(occupied, ids, ijk, nq, crease, x, v):
@@ -106,11 +115,14 @@ def first_hit(occupied, ids, ijk, nq, crease, x, v):
     tangent plane; a first step into empty space behind x's tangent plane
     (more than half a voxel behind unless x is a crease voxel) returns the
     occupied 26-neighbour facing the line most squarely (scan order d0, d1,
-    d2 in -1..1, strict improvement), else x.
+    d2 in -1..1, strict improvement, not one x lies behind), else x.  A
+    voxel met from behind within one cell of x or of the last own-surface
+    voxel passed gives x (the line went into a solid x's surface touches).
     """
     dims = occupied.shape
     xs = tuple(int(c) for c in ijk[x])
     nx = [int(c) for c in nq[x]]
+    anchor = xs
     for step, m in enumerate(walk(xs, v), start=1):
         if not all(0 <= m[b] < dims[b] for b in range(3)):
             return -1
@@ -124,8 +136,9 @@ def first_hit(occupied, ids, ijk, nq, crease, x, v):
         if y == x:
             continue
         if own_surface(ijk, nq, x, y, v):
+            anchor = m
             continue
-        return y
+        return into_solid(ijk, nq, x, y, v, anchor)
 
 
 def propagate_dense(hits_rows, dirs_rows, normals, emit, rho, background, sweeps, normalize=True, gauss_seidel=False,
@@ -235,7 +248,7 @@ def parallel_line_hits(occupied, ids, ijk, nq, crease, v):
             inside = all(0 <= q[k] < dims[k] for k in range(3))
             if inside and occupied[q]:
                 if not own_surface(ijk, nq, x, int(ids[q]), w):
-                    return int(ids[q])
+                    return into_solid(ijk, nq, x, int(ids[q]), w, anchor)
                 anchor = q
             elif not searched and 2 * sum((q[k] - p[k]) * nx[k] for k in range(3)) < (0 if crease[x] else -NORMAL_SCALE):
                 searched = True
@@ -245,7 +258,8 @@ def parallel_line_hits(occupied, ids, ijk, nq, crease, v):
         later = [y for r, y in lines[line] if ((r > last) if forward else (r < last))]
         for y in later if forward else later[::-1]:
             if not own_surface(ijk, nq, x, y, w):
-                return y
+                return into_solid(ijk, nq, x, y, w, anchor)
+            anchor = tuple(int(t) for t in ijk[y])
         return -1
 
     plus, minus = {}, {}

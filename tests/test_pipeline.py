@@ -271,6 +271,28 @@ def test_local_cluster_leaves_this_process_alone():
         assert {k: os.environ.get(k) for k in names} == before
 
 
+def test_workers_of_a_script_that_imports_numba_agree_with_their_environment(tmp_path):
+    # A spawned worker imports the main script again, numba with it, before the
+    # nanny's NUMBA_NUM_THREADS=1 is in place: unless pipeline.worker_setup reads
+    # numba's config again, the first kernel a worker compiles from a cold cache stops
+    # its task ("Cannot set NUMBA_NUM_THREADS ..."; a user script calling
+    # pipeline.run did).  What that error compares: the config and the environment.
+    script = tmp_path / "probe.py"
+    script.write_text(
+        "import workers.lines  # numba at the top level\n"
+        "def info():\n"
+        "    import os, numba\n"
+        "    return os.environ.get('NUMBA_NUM_THREADS'), numba.config.NUMBA_NUM_THREADS\n"
+        "if __name__ == '__main__':\n"
+        "    from pipeline.cluster import open_client\n"
+        "    with open_client(workers=1) as client:\n"
+        "        print(list(client.run(info).values()))\n"
+    )
+    out = subprocess.run([sys.executable, str(script)], capture_output=True, text=True, timeout=120, cwd=tmp_path)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.strip().splitlines()[-1] == "[('1', 1)]"
+
+
 def test_propagation_memory_grows_with_n_not_with_the_store(tmp_path):
     import tracemalloc
 

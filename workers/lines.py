@@ -101,7 +101,8 @@ def _coord_at(xb, vb, num, den, b, a):
 def _blocking_neighbour(children, depth, dims, nq, x, x0, x1, x2, v0, v1, v2):
     # The face that blocks a line leaving x backwards is one of x's
     # neighbours: the occupied 26-neighbour that faces the line most squarely
-    # (smallest v . n_y < 0, first in scan order on ties); x itself if none.
+    # (smallest v . n_y < 0, first in scan order on ties), among those x does
+    # not lie behind ((y - x) . n_y <= 0); x itself if none.
     best = x
     best_dot = np.int64(0)
     for d0 in range(-1, 2):
@@ -116,7 +117,9 @@ def _blocking_neighbour(children, depth, dims, nq, x, x0, x1, x2, v0, v1, v2):
                 if leaf == EMPTY or leaf == x:
                     continue
                 dot = v0 * nq[leaf, 0] + v1 * nq[leaf, 1] + v2 * nq[leaf, 2]
-                if dot < best_dot:
+                # not a face x lies behind (the far face of a wall one voxel thick)
+                behind = d0 * nq[leaf, 0] + d1 * nq[leaf, 1] + d2 * nq[leaf, 2] > 0
+                if dot < best_dot and not behind:
                     best = leaf
                     best_dot = dot
     return best
@@ -148,6 +151,26 @@ def own_surface(y, v0, v1, v2, n0, n1, n2, x0, x1, x2, ijk, nq):
 # Not inlined into its callers: the walk's parallel loop around an inlined
 # first_hit took 27 s to compile against 9 s (first call, empty NUMBA_CACHE_DIR),
 # and ran no faster (6000 voxels x 978 directions: 2.9-3.4 s either way).
+@kernel(inline="always")
+def into_solid(x, y, v0, v1, v2, a0, a1, a2, ijk, nq):
+    """The hit of a line from x that meets voxel y: x where it went straight into a solid, else y.
+
+    A line that meets y from behind (``v . n_y > 0``) next to its *anchor*
+    (cell a0..a2: x, or the last voxel of x's own surface it passed; within
+    one cell, 26-neighbours) has gone straight into a solid that x's surface
+    touches: a wall one voxel thick, seen from the floor voxel at its foot,
+    meets its far face's voxel through the edge between them, or through the
+    row of floor voxels along its foot.  What the line sees is x's own side of
+    that solid, so x.  Shared with the parallel lines.
+    """
+    iy = index(y)
+    if (abs(np.int64(ijk[iy, 0]) - a0) <= 1 and abs(np.int64(ijk[iy, 1]) - a1) <= 1
+            and abs(np.int64(ijk[iy, 2]) - a2) <= 1
+            and v0 * np.int64(nq[iy, 0]) + v1 * np.int64(nq[iy, 1]) + v2 * np.int64(nq[iy, 2]) > 0):
+        return x
+    return y
+
+
 @kernel
 def first_hit(children, depth, dims, ijk, nq, crease, x, v0, v1, v2):
     """I(x, v): id of the first voxel met by the discrete line from voxel ``x`` along ``v``.
@@ -175,6 +198,7 @@ def first_hit(children, depth, dims, ijk, nq, crease, x, v0, v1, v2):
     m1 = x1
     m2 = x2
     first_step = False
+    a0, a1, a2 = x0, x1, x2  # the last voxel of x's own surface the line passed (x to begin with)
     while True:
         leaf, l0, l1, l2, size = locate(children, depth, m0, m1, m2)
         if first_step:
@@ -192,7 +216,8 @@ def first_hit(children, depth, dims, ijk, nq, crease, x, v0, v1, v2):
                 return _blocking_neighbour(children, depth, dims, nq, x, x0, x1, x2, v0, v1, v2)
         if leaf != EMPTY and leaf != x:
             if not own_surface(leaf, v0, v1, v2, n0, n1, n2, x0, x1, x2, ijk, nq):
-                return leaf
+                return into_solid(x, leaf, v0, v1, v2, a0, a1, a2, ijk, nq)
+            a0, a1, a2 = np.int64(ijk[leaf, 0]), np.int64(ijk[leaf, 1]), np.int64(ijk[leaf, 2])
         # distance, along v, from the start to the far side of the current cube
         h0 = (l0 + size - 1 - x0) if v0 > 0 else (x0 - l0)
         h1 = (l1 + size - 1 - x1) if v1 > 0 else (x1 - l1)

@@ -53,7 +53,7 @@ from numba import prange
 
 from workers.buried import back_weight, is_back
 from workers.jit import index, kernel
-from workers.lines import MISS, NORMAL_SCALE, own_surface, voxel_at
+from workers.lines import MISS, NORMAL_SCALE, into_solid, own_surface, voxel_at
 from workers.octree import EMPTY, locate
 
 # Flag bit of a trace entry whose line meets its hit y from behind (v . n_y > 0,
@@ -362,9 +362,10 @@ def _resolve(x, forward, v0, v1, v2, link, ijk, nq, crease, nb_start, nb_ids, A,
         beyond = 2 * (e1 + e2 - vn) > -threshold * a
         walk = beyond or 2 * (depth + e2) > -threshold * a
     if not walk:
-        return _chase(y, v0, v1, v2, n0, n1, n2, x0, x1, x2, link, ijk, nq)
+        return _chase(x, y, v0, v1, v2, n0, n1, n2, x0, x1, x2, x0, x1, x2, link, ijk, nq)
     g = 1 if forward else -1
     searched = False
+    a0, a1, a2 = x0, x1, x2  # the last voxel of x's own surface passed (workers.lines.into_solid)
     dA = 0
     dB = 0
     dC = 0
@@ -390,8 +391,10 @@ def _resolve(x, forward, v0, v1, v2, link, ijk, nq, crease, nb_start, nb_ids, A,
             break
         if y >= 0 and dA == yA and dB == yB and dC == yC:
             if not own_surface(y, v0, v1, v2, n0, n1, n2, x0, x1, x2, ijk, nq):
-                return _flagged(y, v0, v1, v2, nq)
-            y = link[index(y)]
+                return _seen(x, y, v0, v1, v2, a0, a1, a2, ijk, nq)
+            iy = index(y)
+            a0, a1, a2 = np.int64(ijk[iy, 0]), np.int64(ijk[iy, 1]), np.int64(ijk[iy, 2])
+            y = link[iy]
             yA, yB, yC = _frame_offset(y, ijk, x0, x1, x2, A, B, C, sB, sC)
             pA = dA
             pB = dB
@@ -401,19 +404,30 @@ def _resolve(x, forward, v0, v1, v2, link, ijk, nq, crease, nb_start, nb_ids, A,
             blocker = _facing_neighbour(x, v0, v1, v2, nb_start, nb_ids, nq)
             if blocker >= 0:
                 return blocker
-    return _chase(y, v0, v1, v2, n0, n1, n2, x0, x1, x2, link, ijk, nq)
+    return _chase(x, y, v0, v1, v2, n0, n1, n2, x0, x1, x2, a0, a1, a2, link, ijk, nq)
 
 
 @kernel(inline="always")
-def _chase(y, v0, v1, v2, n0, n1, n2, x0, x1, x2, link, ijk, nq):
+def _chase(x, y, v0, v1, v2, n0, n1, n2, x0, x1, x2, a0, a1, a2, link, ijk, nq):
     # The first voxel from y on (y included) along the links that is not on
-    # the own surface of x (cell x0..x2, normal n0..n2), MISS past the line's end.
+    # the own surface of x (cell x0..x2, normal n0..n2), MISS past the line's
+    # end; a0..a2: the last own-surface voxel passed so far (x to begin with).
     while y >= 0:
         iy = index(y)
         if not own_surface(y, v0, v1, v2, n0, n1, n2, x0, x1, x2, ijk, nq):
-            return _flagged(y, v0, v1, v2, nq)
+            return _seen(x, y, v0, v1, v2, a0, a1, a2, ijk, nq)
+        a0, a1, a2 = np.int64(ijk[iy, 0]), np.int64(ijk[iy, 1]), np.int64(ijk[iy, 2])
         y = link[iy]
     return MISS
+
+
+@kernel(inline="always")
+def _seen(x, y, v0, v1, v2, a0, a1, a2, ijk, nq):
+    # the entry for a line from x that meets y: x itself where it went straight
+    # into a solid (workers.lines.into_solid), else y; flagged if met from
+    # behind, x included (v . n_x > 0: the buried rule counts it as the back
+    # hit it was, as the walk's rows do)
+    return _flagged(into_solid(x, y, v0, v1, v2, a0, a1, a2, ijk, nq), v0, v1, v2, nq)
 
 
 @kernel(inline="always")
@@ -503,6 +517,10 @@ def _neighbour(children, depth, dims, ijk, nq, x, d):
     # a neighbour with x's very normal never faces a line in x's front
     # hemisphere (v . n_y = v . n_x > 0): leave it out, most of a flat surface's are
     if nq[leaf, 0] == nq[x, 0] and nq[leaf, 1] == nq[x, 1] and nq[leaf, 2] == nq[x, 2]:
+        return -1
+    # nor one x lies behind ((y - x) . n_y > 0, the far face of a wall one voxel
+    # thick): it never blocks x's lines (workers.lines._blocking_neighbour)
+    if (y0 - ijk[x, 0]) * nq[leaf, 0] + (y1 - ijk[x, 1]) * nq[leaf, 1] + (y2 - ijk[x, 2]) * nq[leaf, 2] > 0:
         return -1
     return leaf
 

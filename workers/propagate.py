@@ -211,6 +211,23 @@ def pair_weights(pairs, p0, p1, offsets, wdir):
     return offsets[first].astype(np.int64), np.stack([wdir[first], -wdir[second]], axis=1)
 
 
+@kernel(inline="always")
+def _row_weights(vv, ww, n0, n1, n2, wbuf, ibuf):
+    # The weights of the row of a voxel with normal n, in pair order, into
+    # wbuf, and each entry's pair into ibuf (i for v, -1 - i for -v); returns
+    # the row's width.  x has an entry for pair i unless v is tangent to it
+    # (v . n = 0): I(x, v) for v . n > 0, I(x, -v) for v . n < 0
+    width = 0
+    for i in range(vv.shape[0]):
+        ii = index(i)
+        dot = vv[ii, 0] * n0 + vv[ii, 1] * n1 + vv[ii, 2] * n2
+        if dot != 0:
+            wbuf[index(width)] = dot * (ww[ii, 0] if dot > 0 else ww[ii, 1])
+            ibuf[index(width)] = i if dot > 0 else -1 - i
+            width += 1
+    return width
+
+
 @kernel
 def gather_chunk(rows, count, x0, skip, vv, ww, nq, ijk, b, background, buried, acc, own, wbuf, ibuf):
     """Add one decoded chunk of a parallel-lines shard to the gather ``acc``.
@@ -243,7 +260,6 @@ def gather_chunk(rows, count, x0, skip, vv, ww, nq, ijk, b, background, buried, 
     wbuf : (>= P,) float64, ibuf : (>= P,) int64 scratch (a row's weights
         and the pair of each entry)
     """
-    m = vv.shape[0]
     k = 0
     x = x0
     # normal of the weights in wbuf (none yet), and their count
@@ -258,16 +274,7 @@ def gather_chunk(rows, count, x0, skip, vv, ww, nq, ijk, b, background, buried, 
         n1 = np.int64(nq[ix, 1])
         n2 = np.int64(nq[ix, 2])
         if not have or n0 != p0 or n1 != p1 or n2 != p2:
-            # x has an entry for pair i unless v is tangent to it (v . n = 0):
-            # I(x, v) for v . n > 0, I(x, -v) for v . n < 0
-            width = 0
-            for i in range(m):
-                ii = index(i)
-                dot = vv[ii, 0] * n0 + vv[ii, 1] * n1 + vv[ii, 2] * n2
-                if dot != 0:
-                    wbuf[index(width)] = dot * (ww[ii, 0] if dot > 0 else ww[ii, 1])
-                    ibuf[index(width)] = i if dot > 0 else -1 - i
-                    width += 1
+            width = _row_weights(vv, ww, n0, n1, n2, wbuf, ibuf)
             p0, p1, p2, have = n0, n1, n2, True
         # the part of x's row in this chunk: past the entries of the previous
         # chunk (first voxel only), up to the chunk's end (last voxel only)
