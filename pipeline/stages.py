@@ -14,6 +14,7 @@ import math
 import os
 import time
 import types
+import warnings
 from dataclasses import dataclass
 
 import numpy as np
@@ -756,6 +757,8 @@ def propagation_stage(config: JobConfig, job: JobDir, vox: Voxels, vis: Visibili
     # contraction factor of one sweep: the bound on the remaining error uses it
     q = float(np.max(rho.max(axis=1) * (1.0 if p.normalize_weights else sums))) if n else 0.0
 
+    if n and vis.method == "parallel":
+        _warn_small_emitters(config, vox, emit)
     # emitter voxels whose cube sides stand out of their surface (a light smaller
     # than a voxel, a floating panel's edge): the sweeps take their emitted
     # light only through the surface's projected area (workers.silhouette)
@@ -834,6 +837,25 @@ def propagation_stage(config: JobConfig, job: JobDir, vox: Voxels, vis: Visibili
             converged = bound < p.tolerance
 
     return _finish_propagation(config, job, key, b, it, history, it0, converged, verbose)
+
+
+# Parallel lines met lights of under this many voxels at 0.63 to 1.06 of their
+# exact irradiance (README, Emitters seen edge-on: 3 to 30 voxels); from 35 on,
+# within 4% like the walk.
+SMALL_EMITTER_VOXELS = 32
+
+
+def _warn_small_emitters(config, vox, emit):
+    """Warn, naming the material, where parallel lines meet a light of only a few voxels."""
+    emitting = emit.max(axis=1) > 0
+    counts = np.bincount(vox.material[emitting], minlength=len(vox.material_names))
+    for m in np.flatnonzero((counts > 0) & (counts < SMALL_EMITTER_VOXELS)):
+        warnings.warn(
+            f"{config.source}: material {vox.material_names[m]!r} emits from {int(counts[m])} voxels only: with "
+            f"parallel lines a light of under {SMALL_EMITTER_VOXELS} voxels gave 0.63 to 1.06 of its exact irradiance "
+            f'(README, Emitters seen edge-on); [visibility] method = "walk" kept it within 5%',
+            stacklevel=2,
+        )
 
 
 def _finish_propagation(config, job, key, b, it, history, it0, converged, verbose=True):

@@ -1,5 +1,7 @@
 """Numerical stability on hard cases (issue 3, part 2), through the real pipeline."""
 
+import warnings
+
 import numpy as np
 import pytest
 import trimesh
@@ -184,7 +186,13 @@ def test_small_light_gives_a_distant_receiver_the_right_power(tmp_path, receiver
     # Lines meet the light's voxel wherever they cross its cube, so its cube's sides
     # showed too: the floor got 1.93 times E A F (walk; 2.26 times with parallel lines).
     # workers.silhouette takes the light through those open sides off.
-    g, light, rec = small_light_job(tmp_path, receiver, visibility)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        g, light, rec = small_light_job(tmp_path, receiver, visibility)
+    # parallel lines warn about a light of a few voxels, naming its material; the walk does not
+    said = [str(w.message) for w in caught if "voxels only" in str(w.message)]
+    assert len(said) == (1 if visibility == "parallel" else 0)
+    assert all("material 'light' emits from" in m and 'method = "walk"' in m for m in said)
     received, exact = received_and_exact(g, light, rec)
     print(f"small light, {receiver}, {visibility}: {received:.4f} W against {exact:.4f} ({received / exact:.4f})")
     # Measured here: walk 0.984 (floor) and 0.971 (wall) of exact; parallel lines 1.057
