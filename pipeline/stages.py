@@ -723,7 +723,7 @@ class Radiosity:
     resumed_from: int
 
 
-def propagation_key(vox: Voxels, vis: Visibility, config: JobConfig, open_sides: bool = False) -> str:
+def propagation_key(vox: Voxels, vis: Visibility, config: JobConfig, has_open_sides: bool = False) -> str:
     p = config.propagation
     return _digest(
         vis.key, vox.material, vox.reflectance, vox.exitance, vox.emission_weight, config.scene.background, p.method,
@@ -737,7 +737,7 @@ def propagation_key(vox: Voxels, vis: Visibility, config: JobConfig, open_sides:
         # the lines that escape at a solid's foot keep their hits (workers.buried, 12-17, second change)
         ("buried", "partial"),
         # emitters with open cube sides (workers.silhouette, 12-18); jobs without keep their keys
-        *([("emitter_sides", "open")] if open_sides else []),
+        *([("emitter_sides", "open")] if has_open_sides else []),
     )
 
 
@@ -757,15 +757,16 @@ def propagation_stage(config: JobConfig, job: JobDir, vox: Voxels, vis: Visibili
     # contraction factor of one sweep: the bound on the remaining error uses it
     q = float(np.max(rho.max(axis=1) * (1.0 if p.normalize_weights else sums))) if n else 0.0
 
-    if n and vis.method == "parallel":
-        _warn_small_emitters(config, vox, emit)
+    emitting = emit.max(axis=1) > 0 if n else np.zeros(0, bool)
+    if vis.method == "parallel":
+        _warn_small_emitters(config, vox, emitting)
     # emitter voxels whose cube sides stand out of their surface (a light smaller
     # than a voxel, a floating panel's edge): the sweeps take their emitted
     # light only through the surface's projected area (workers.silhouette)
     emit_sweep, any_open = emit, False
-    if n and (emit > 0).any():
+    if emitting.any():
         t0 = time.perf_counter()
-        sides = open_sides(vox.ijk, vox.nq, vox.children, vox.depth, (emit.max(axis=1) > 0) & (vox.crease == 0))
+        sides = open_sides(vox.ijk, vox.nq, vox.children, vox.depth, emitting & (vox.crease == 0))
         any_open = bool(sides.any())
         if any_open:
             taken = _open_side_light(job, vox, vis, wdir, emit, sides, buried)
@@ -845,9 +846,8 @@ def propagation_stage(config: JobConfig, job: JobDir, vox: Voxels, vis: Visibili
 SMALL_EMITTER_VOXELS = 32
 
 
-def _warn_small_emitters(config, vox, emit):
-    """Warn, naming the material, where parallel lines meet a light of only a few voxels."""
-    emitting = emit.max(axis=1) > 0
+def _warn_small_emitters(config, vox, emitting):
+    """Warn, naming the material, where parallel lines meet a light of only a few voxels (``emitting (N,) bool``)."""
     counts = np.bincount(vox.material[emitting], minlength=len(vox.material_names))
     for m in np.flatnonzero((counts > 0) & (counts < SMALL_EMITTER_VOXELS)):
         warnings.warn(

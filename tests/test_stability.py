@@ -342,21 +342,26 @@ def test_floor_under_a_block_is_buried_and_dark(tmp_path, visibility):
     assert b_[floor & outside].min() > 0.05
 
 
-@pytest.mark.parametrize("visibility", ["walk", "parallel"])
-def test_one_voxel_thick_double_sided_wall_does_not_leak(tmp_path, visibility):
-    # issue 3: a wall one voxel thick between a lit half and a dark half of a closed
-    # room.  Its two faces fall in two voxel layers, each with its own normal, and no
-    # light reaches the far side: exactly black.
-    h = 2.0 / 80  # the grid's voxel at resolution 80 over the room's 2 units
+def split_room_job(tmp_path, thickness, visibility):
+    """A closed 2 x 1 x 1 room split at x = 0.99 by a wall ``thickness`` thick, a lamp on its -x side (resolution 80)."""
     room = box_mesh(tmp_path / "room.obj", (0, 0, 0), (2, 1, 1))
-    wall = trimesh.creation.box(bounds=[[0.99, 0, 0], [0.99 + h, 1, 1]])
-    wall.export(tmp_path / "wall.obj")
+    trimesh.creation.box(bounds=[[0.99, 0, 0], [0.99 + thickness, 1, 1]]).export(tmp_path / "wall.obj")
     lamp = quad_mesh(tmp_path / "lamp.obj", [[0.2, 0.99, 0.2], [0.6, 0.99, 0.2], [0.6, 0.99, 0.6], [0.2, 0.99, 0.6]])
     mats = {"white": {"reflectance": [0.5, 0.5, 0.5]},
             "lamp": {"reflectance": [0.0, 0.0, 0.0], "exitance": [10.0, 10.0, 10.0]}}
     objects = [{"mesh": str(room), "material": "white"}, {"mesh": str(tmp_path / "wall.obj"), "material": "white"},
                {"mesh": lamp, "material": "lamp"}]
     _, g, _ = job(tmp_path, objects, mats, resolution=80, radius=10, visibility=visibility)
+    return g
+
+
+@pytest.mark.parametrize("visibility", ["walk", "parallel"])
+def test_one_voxel_thick_double_sided_wall_does_not_leak(tmp_path, visibility):
+    # issue 3: a wall one voxel thick between a lit half and a dark half of a closed
+    # room.  Its two faces fall in two voxel layers, each with its own normal, and no
+    # light reaches the far side: exactly black.
+    h = 2.0 / 80  # the grid's voxel at resolution 80 over the room's 2 units
+    g = split_room_job(tmp_path, h, visibility)
     assert g.attrs["voxel_size"] == pytest.approx(h)
     pos = g["voxels/position"][...]
     normal = g["voxels/normal"][...]
@@ -377,16 +382,8 @@ def test_one_voxel_thick_double_sided_wall_does_not_leak(tmp_path, visibility):
 @pytest.mark.xfail(strict=True, reason="one voxel holds one surface element: the two sides of a wall thinner "
                    "than a voxel share it, so light leaks through (issue 3, left open)")
 def test_thin_double_sided_wall_does_not_leak(tmp_path):
-    # a wall 0.3 voxel thick between a lit half and a dark half of a closed room
-    room = box_mesh(tmp_path / "room.obj", (0, 0, 0), (2, 1, 1))
-    wall = trimesh.creation.box(bounds=[[0.99, 0, 0], [1.0025, 1, 1]])
-    wall.export(tmp_path / "wall.obj")
-    lamp = quad_mesh(tmp_path / "lamp.obj", [[0.2, 0.99, 0.2], [0.6, 0.99, 0.2], [0.6, 0.99, 0.6], [0.2, 0.99, 0.6]])
-    mats = {"white": {"reflectance": [0.5, 0.5, 0.5]},
-            "lamp": {"reflectance": [0.0, 0.0, 0.0], "exitance": [10.0, 10.0, 10.0]}}
-    objects = [{"mesh": str(room), "material": "white"}, {"mesh": str(tmp_path / "wall.obj"), "material": "white"},
-               {"mesh": lamp, "material": "lamp"}]
-    _, g, _ = job(tmp_path, objects, mats, resolution=80, radius=10)
+    # a wall half a voxel thick (0.0125, voxel 0.025) between a lit half and a dark half
+    g = split_room_job(tmp_path, 0.0125, "walk")
     pos = g["voxels/position"][...]
     b = g["radiosity/B"][...]
     dark = pos[:, 0] > 1.05

@@ -148,9 +148,6 @@ def own_surface(y, v0, v1, v2, n0, n1, n2, x0, x1, x2, ijk, nq):
     return leaving and same and height2 < _SLAB_TWICE
 
 
-# Not inlined into its callers: the walk's parallel loop around an inlined
-# first_hit took 27 s to compile against 9 s (first call, empty NUMBA_CACHE_DIR),
-# and ran no faster (6000 voxels x 978 directions: 2.9-3.4 s either way).
 @kernel(inline="always")
 def into_solid(x, y, v0, v1, v2, a0, a1, a2, ijk, nq):
     """The hit of a line from x that meets voxel y: x where it went straight into a solid, else y.
@@ -171,6 +168,9 @@ def into_solid(x, y, v0, v1, v2, a0, a1, a2, ijk, nq):
     return y
 
 
+# Not inlined into its callers: the walk's parallel loop around an inlined
+# first_hit took 27 s to compile against 9 s (first call, empty NUMBA_CACHE_DIR),
+# and ran no faster (6000 voxels x 978 directions: 2.9-3.4 s either way).
 @kernel
 def first_hit(children, depth, dims, ijk, nq, crease, x, v0, v1, v2):
     """I(x, v): id of the first voxel met by the discrete line from voxel ``x`` along ``v``.
