@@ -42,7 +42,7 @@ from workers.accelerate import anderson_mix, extrapolate, ratio_bounds, remainin
 from workers.propagate import direction_weights, gauss_seidel_rows, jacobi_rows, weight_scales
 from workers.silhouette import open_sides
 from workers.sphere import direction_solid_angles, discrete_sphere
-from workers.buried import back_weight_rows, buried_voxels
+from workers.buried import OPEN, back_weight_rows, buried_voxels
 from workers.visibility import front_counts, trace_rows
 from workers.voxelize import outline_edges, voxelize
 
@@ -125,6 +125,7 @@ def voxelize_stage(config: JobConfig, job: JobDir, verbose=True) -> Voxels:
     )
     # a crease voxel (box edge or corner) averages faces more than 18 degrees apart
     crease = (spread < CREASE_COS).astype(np.int8)
+    _warn_thin_surfaces(config, spread, material, [m.name for m in scene.materials])
     normal = crease_voxel_normals(grid.to_grid(scene.triangles), ijk, normal, crease,
                                   grid.dims)
     tri_area = 0.5 * np.linalg.norm(np.cross(scene.triangles[:, 1] - scene.triangles[:, 0],
@@ -167,6 +168,30 @@ def voxelize_stage(config: JobConfig, job: JobDir, verbose=True) -> Voxels:
     return Voxels(
         ijk, normal, nq, crease, material, children, depth, grid, tuple(m.name for m in scene.materials),
         reflectance, exitance, weight,
+    )
+
+
+# A voxel whose samples' normals stray more than 120 degrees from its own holds
+# faces that point opposite ways: both sides of a surface thinner than a voxel,
+# or two faces in contact (a box's edges and corners stay within 90 degrees).
+THIN_COS = -0.5
+
+
+def _warn_thin_surfaces(config, spread, material, names):
+    """Warn, naming the materials, about voxels that hold opposite faces (``spread (N,)`` from the voxelizer)."""
+    thin = spread < THIN_COS
+    if not thin.any():
+        return
+    counts = np.bincount(material[thin], minlength=len(names))
+    listed = [m for m in np.argsort(-counts, kind="stable") if counts[m]]
+    named = ", ".join(f"{names[m]!r} ({int(counts[m])})" for m in listed[:3]) + (", ..." if len(listed) > 3 else "")
+    warnings.warn(
+        f"{config.source}: {int(thin.sum())} surface voxels hold faces that point opposite ways ({named}): both "
+        f"sides of a surface thinner than a voxel, or two faces in contact. A voxel carries one normal, so light "
+        f"passes through such a thin surface from one side to the other (faces in contact are hidden, which is "
+        f"harmless); a [voxelization] resolution whose voxel is smaller than the thickness keeps the two sides "
+        f"apart (README, Known limitations)",
+        stacklevel=3,
     )
 
 
@@ -723,7 +748,7 @@ class Radiosity:
     resumed_from: int
 
 
-def propagation_key(vox: Voxels, vis: Visibility, config: JobConfig, has_open_sides: bool = False) -> str:
+def propagation_key(vox: Voxels, vis: Visibility, config: JobConfig, shoots: bool = False) -> str:
     p = config.propagation
     return _digest(
         vis.key, vox.material, vox.reflectance, vox.exitance, vox.emission_weight, config.scene.background, p.method,
@@ -736,8 +761,9 @@ def propagation_key(vox: Voxels, vis: Visibility, config: JobConfig, has_open_si
         ("error_scale", "reflected"),
         # the lines that escape at a solid's foot keep their hits (workers.buried, 12-17, second change)
         ("buried", "partial"),
-        # emitters with open cube sides (workers.silhouette, 12-18); jobs without keep their keys
-        *([("emitter_sides", "open")] if has_open_sides else []),
+        # emitter voxels with open cube sides shoot their light (workers.shoot, 12-18, second
+        # change: before, the gather took a share of it); jobs without keep their keys
+        *([("emitter_sides", "shot")] if shoots else []),
     )
 
 
@@ -758,30 +784,34 @@ def propagation_stage(config: JobConfig, job: JobDir, vox: Voxels, vis: Visibili
     q = float(np.max(rho.max(axis=1) * (1.0 if p.normalize_weights else sums))) if n else 0.0
 
     emitting = emit.max(axis=1) > 0 if n else np.zeros(0, bool)
-    if vis.method == "parallel":
-        _warn_small_emitters(config, vox, emitting)
     # emitter voxels whose cube sides stand out of their surface (a light smaller
-    # than a voxel, a floating panel's edge): the sweeps take their emitted
-    # light only through the surface's projected area (workers.silhouette)
-    emit_sweep, any_open = emit, False
+    # than a voxel, a floating panel's edge), and all of an emitter of a few
+    # voxels, shoot their emitted light along the walk's lines before the sweeps
+    # (workers.shoot); the sweeps iterate on G = B - E(shot), gathering only the
+    # reflected part of those voxels' B
+    shot, emit_sweep = np.zeros(n, bool), emit
     if emitting.any():
         t0 = time.perf_counter()
         sides = open_sides(vox.ijk, vox.nq, vox.children, vox.depth, emitting & (vox.crease == 0))
-        any_open = bool(sides.any())
-        if any_open:
-            taken = _open_side_light(job, vox, vis, wdir, emit, sides, buried)
-            emit_sweep = emit + rho * scale[:, None] * taken
-            say(f"propagate    {int(np.count_nonzero(sides))} emitter voxels with open sides: their light through the "
-                f"sides taken off the receivers in a pass over the store, {time.perf_counter() - t0:.1f}s", verbose)
+        counts = np.bincount(vox.material[emitting], minlength=len(vox.material_names))
+        shot = ((sides != 0) | (emitting & (counts[vox.material] < SMALL_EMITTER_VOXELS))) & (buried == OPEN)
+        if shot.any():
+            received, sent = _shoot(vox, vis, wdir, scale, emit, shot, buried)
+            emit_sweep = np.where(shot[:, None], 0.0, emit) + rho * received
+            power = (emit[shot] * _voxel_area(vox.normal[shot])[:, None]).sum(axis=0)
+            say(f"propagate    {int(np.count_nonzero(shot))} emitter voxels (open sides, or an emitter of under "
+                f"{SMALL_EMITTER_VOXELS} voxels) shot their light along {_direction_count(vox, vis, shot)} lines, "
+                f"{_share(sent, power)} of it delivered to a surface, {time.perf_counter() - t0:.1f}s", verbose)
+    emit_kept = np.where(shot[:, None], 0.0, emit) if shot.any() else emit  # the E the sweeps carry
 
-    key = propagation_key(vox, vis, config, any_open)
+    key = propagation_key(vox, vis, config, bool(shot.any()))
     start = load_checkpoint(job, key, n)
     if start:
         it0, state, history = start
         b, delta_prev = state["b"], state.get("delta_prev")
         say(f"propagate    resuming from the checkpoint of sweep {it0}", verbose)
     else:
-        it0, b, delta_prev, history = 0, emit.copy(), None, []
+        it0, b, delta_prev, history = 0, emit_sweep.copy(), None, []
     if vis.method == "parallel":
         sweep, what = _lines_sweep(job, vox, vis, wdir, scale, emit_sweep, rho, background, buried)
     else:
@@ -794,7 +824,8 @@ def propagation_stage(config: JobConfig, job: JobDir, vox: Voxels, vis: Visibili
     )
     job.set_status(stage="propagate")
     if p.anderson:
-        return _anderson_loop(config, job, sweep, key, q, b, emit, it0, start[1] if start else {}, history, verbose)
+        return _anderson_loop(config, job, sweep, key, q, b, emit_kept, it0, start[1] if start else {}, history, verbose,
+                              emit - emit_kept)
 
     converged = bool(history and history[-1]["bound"] < p.tolerance)
     it = it0
@@ -806,7 +837,7 @@ def propagation_stage(config: JobConfig, job: JobDir, vox: Voxels, vis: Visibili
             b = sweep(b)
             it += 1
             delta = b - b_old
-            top = _error_scale(b, emit)
+            top = _error_scale(b, emit_kept)
             rel = float(np.abs(delta).max()) / top if top > 0 else 0.0
             bound = _contraction_bound(rel, q)
             lo = hi = used = None
@@ -837,25 +868,16 @@ def propagation_stage(config: JobConfig, job: JobDir, vox: Voxels, vis: Visibili
             )
             converged = bound < p.tolerance
 
-    return _finish_propagation(config, job, key, b, it, history, it0, converged, verbose)
+    return _finish_propagation(config, job, key, b + (emit - emit_kept), it, history, it0, converged, verbose)
 
 
-# Parallel lines met lights of under this many voxels at 0.63 to 1.06 of their
-# exact irradiance (README, Emitters seen edge-on: 3 to 30 voxels); from 35 on,
-# within 4% like the walk.
+# An emitting material of fewer voxels shoots all of them, not only those with
+# open sides.  The parallel lines' gather met the inside of such an emitter too
+# seldom: a line of a family holds up to two cells of a slab, and where the
+# first is a shot voxel of the outline it hides the one behind it.  A 2 x 1.5
+# panel of 12 and 20 voxels gave 0.84 to 0.95 of its irradiance with only its
+# outline shot, of 30 to 63 voxels 0.98 to 1.03 (bench/small_light.py --panel).
 SMALL_EMITTER_VOXELS = 32
-
-
-def _warn_small_emitters(config, vox, emitting):
-    """Warn, naming the material, where parallel lines meet a light of only a few voxels (``emitting (N,) bool``)."""
-    counts = np.bincount(vox.material[emitting], minlength=len(vox.material_names))
-    for m in np.flatnonzero((counts > 0) & (counts < SMALL_EMITTER_VOXELS)):
-        warnings.warn(
-            f"{config.source}: material {vox.material_names[m]!r} emits from {int(counts[m])} voxels only: with "
-            f"parallel lines a light of under {SMALL_EMITTER_VOXELS} voxels gave 0.63 to 1.06 of its exact irradiance "
-            f'(README, Emitters seen edge-on); [visibility] method = "walk" kept it within 5%',
-            stacklevel=2,
-        )
 
 
 def _finish_propagation(config, job, key, b, it, history, it0, converged, verbose=True):
@@ -886,7 +908,7 @@ def _error_scale(b, emit):
     return top if top > 0 else float(np.abs(b).max())
 
 
-def _anderson_loop(config, job, sweep, key, q, b, emit, it0, state, history, verbose):
+def _anderson_loop(config, job, sweep, key, q, b, emit, it0, state, history, verbose, shot_emit):
     """The propagation loop with Anderson mixing (``[propagation] anderson = m``).
 
     Each sweep maps the mixed iterate x to S(x); the error bound is the
@@ -942,7 +964,7 @@ def _anderson_loop(config, job, sweep, key, q, b, emit, it0, state, history, ver
                 f"  {history[-1]['seconds']:.2f}s",
                 verbose,
             )
-    return _finish_propagation(config, job, key, last, it, history, it0, converged, verbose)
+    return _finish_propagation(config, job, key, last + shot_emit, it, history, it0, converged, verbose)
 
 
 def _contraction_bound(rel, q):
@@ -1103,38 +1125,47 @@ def _lines_sweep(job, vox, vis, wdir, scale, emit, rho, background, buried):
     return sweep, f"{len(chunks.shards)} shards of {pps} direction pairs ({len(chunks.work)} chunks)"
 
 
-def _open_side_light(job, vox, vis, wdir, emit, sides, buried):
-    """``(N, 3)``: minus the emitted light each voxel's lines take through open cube sides (``workers.silhouette``).
+# Shooters per batch of shot lines: the hits of one batch, (batch, D) int32, take
+# 37 MB at |Sigma_30| = 9194.
+SHOOT_BATCH = 1024
 
-    One pass over the visibility store in write order, as a sweep reads it,
-    in the units of the sweeps' gather (before the per-voxel factor).
+
+def _voxel_area(normal):
+    # voxel^2 of surface one voxel stands for: a digital plane has one voxel per
+    # column along its dominant axis (as pipeline.stages.emission_weights counts it)
+    return 1.0 / np.abs(np.asarray(normal, np.float64)).max(axis=1)
+
+
+def _shoot(vox, vis, wdir, scale, emit, shot, buried):
+    """Irradiance ``(N, 3)`` W/m^2 the ``shot`` voxels' emitted light gives each voxel, and the power delivered.
+
+    Each shot voxel sends its power along the walk's line of every front
+    direction of the sphere (``workers.shoot``), in batches of SHOOT_BATCH
+    voxels.  ``sent (3,)``: W per voxel^2 delivered to front hemispheres.
     """
-    from workers.propagate import pair_weights
-    from workers.silhouette import open_side_chunk, open_side_rows
+    from workers.shoot import shoot_lines, shot_irradiance
 
-    n = vox.n
-    if vis.method != "parallel":
-        hits = job.open_store()["visibility/hits"]
-        chunk = hits.chunks[0]
-        out = np.zeros((n, 3))
-        read = lambda c: np.asarray(hits[c * chunk : min(n, (c + 1) * chunk)])  # noqa: E731
-        for c, rows in _prefetched(read, math.ceil(n / chunk) if n else 0):
-            open_side_rows(rows, c * chunk, vox.nq, vox.ijk, vis.offsets, wdir, emit, sides, buried, out)
-        return out
-    chunks = _LineChunks(job, vis)
-    pps = max(1, vis.pairs_per_shard)
-    weights = [pair_weights(vis.pairs, p0, p1, vis.offsets, wdir) for p0, p1 in chunks.shards]
-    outs = np.zeros((chunks.threads, n, 3))
-    nq = vox.nq.astype(np.int16)
-    ijk = np.ascontiguousarray(vox.ijk)
-    bufs = [(np.empty(pps, np.float64), np.empty(pps, np.int64)) for _ in range(chunks.threads)]
+    ids = np.flatnonzero(shot).astype(np.int64)
+    dims = np.asarray(vox.grid.dims, np.int64)
+    area = _voxel_area(vox.normal)
+    out = np.zeros((vox.n, 3))
+    sent = np.zeros(3)
+    for i in range(0, len(ids), SHOOT_BATCH):
+        batch = ids[i : i + SHOOT_BATCH]
+        hits = shoot_lines(vox.children, vox.depth, dims, vox.ijk, vox.nq, vox.crease, vis.offsets, batch)
+        sent += shot_irradiance(hits, batch, vis.offsets, wdir, scale, emit, area, vox.nq, vox.ijk, buried, out)
+    return out, sent
 
-    def visit(t, s, rows, n_k, head):
-        vv, ww = weights[s]
-        open_side_chunk(rows, n_k, int(head[0]), int(head[1]), vv, ww, nq, ijk, emit, sides, buried, outs[t], *bufs[t])
 
-    chunks.run(visit)
-    return outs.sum(axis=0)
+def _direction_count(vox, vis, shot):
+    # front directions of the shot voxels: the lines shot
+    return int(front_counts(vox.nq[shot], vis.offsets).sum())
+
+
+def _share(sent, power):
+    # the share of the shot power that reached a front hemisphere, as a percentage
+    total = float(power.sum())
+    return f"{100.0 * float(sent.sum()) / total:.1f}%" if total > 0 else "none"
 
 
 # ----------------------------------------------------------------------------

@@ -1,13 +1,10 @@
-"""Open sides of emitter voxels (workers.silhouette): which faces, and what share of a line's view."""
+"""Open sides of emitter voxels (workers.silhouette): which faces of their cubes stand out of their surface."""
 
 import numpy as np
-import pytest
 
 from workers.lines import quantize_normals
 from workers.octree import build_octree, depth_for, morton_order
-from workers.silhouette import open_side_fraction, open_sides
-
-UP = 1  # the axis of the test surfaces' normal
+from workers.silhouette import open_sides
 
 
 def voxel_set(cells, normal=(0.0, 1.0, 0.0)):
@@ -58,33 +55,6 @@ def test_a_panel_set_into_a_wall_has_no_open_side():
     ijk, nq, children, depth = voxel_set(ceiling)
     light = (ijk[:, 0] >= 4) & (ijk[:, 0] < 8) & (ijk[:, 2] >= 4) & (ijk[:, 2] < 8)
     assert not open_sides(ijk, nq, children, depth, light).any()
-
-
-@pytest.mark.parametrize("v", [(0, -5, 0), (3, -7, 2), (-6, -6, 1), (9, -2, -4), (1, -1, 1)])
-def test_share_of_a_lone_voxel_is_what_its_cube_shows_beyond_the_surface(v):
-    # a line meets a lone cube with its whole silhouette, sum |v_k| (the walk's
-    # 6-connected lines), (a + b)(a + c) / a (the parallel families', a >= b, c);
-    # the surface (normal y) shows |v_y|
-    _, ijk, nq, sides = sides_of([(5, 5, 5)])
-    a, b, c = sorted(np.abs(v), reverse=True)
-    walk = open_side_fraction(*v, nq, sides, 0, False)
-    family = open_side_fraction(*v, nq, sides, 0, True)
-    assert walk == pytest.approx(1 - abs(v[UP]) / (a + b + c), abs=1e-12)
-    assert family == pytest.approx(1 - abs(v[UP]) / ((a + b) * (a + c) / a), abs=1e-12)
-
-
-def test_share_counts_only_the_open_sides_facing_the_line():
-    # the panel's edge voxel at -x: lines arriving from -x see its open side, lines from +x do not
-    cells = [(i, 5, k) for i in range(3, 8) for k in range(3, 7)]
-    got, ijk, nq, sides = sides_of(cells)
-    edge = int(np.flatnonzero((ijk == (3, 5, 4)).all(axis=1))[0])
-    inner = int(np.flatnonzero((ijk == (5, 5, 4)).all(axis=1))[0])
-    # v from the line's start to the voxel: +x means the start lies at -x
-    assert open_side_fraction(4, -3, 0, nq, sides, edge, False) == pytest.approx(4 / 7)
-    assert open_side_fraction(-4, -3, 0, nq, sides, edge, False) == 0.0
-    assert open_side_fraction(4, -3, 0, nq, sides, inner, False) == 0.0
-    # edge-on, along the panel: nothing of its surface shows, only the side
-    assert open_side_fraction(4, 0, 1, nq, sides, edge, False) == 1.0
 
 
 def test_a_surface_that_goes_on_diagonally_closes_the_side():

@@ -1,5 +1,6 @@
 """Numerical stability on hard cases (issue 3, part 2), through the real pipeline."""
 
+
 import warnings
 
 import numpy as np
@@ -9,7 +10,8 @@ import zarr
 
 import pipeline
 from pipeline.config import parse_config
-from pipeline.stores import visibility_rows
+from pipeline.stages import voxelize_stage
+from pipeline.stores import JobDir, visibility_rows
 
 
 def box_mesh(path, lo=(0, 0, 0), hi=(1, 1, 1), inward=True):
@@ -184,45 +186,69 @@ def received_and_exact(g, light, rec):
 @pytest.mark.parametrize("receiver", ["floor", "wall"])
 def test_small_light_gives_a_distant_receiver_the_right_power(tmp_path, receiver, visibility):
     # Lines meet the light's voxel wherever they cross its cube, so its cube's sides
-    # showed too: the floor got 1.93 times E A F (walk; 2.26 times with parallel lines).
-    # workers.silhouette takes the light through those open sides off.
-    with warnings.catch_warnings(record=True) as caught:
-        warnings.simplefilter("always")
-        g, light, rec = small_light_job(tmp_path, receiver, visibility)
-    # parallel lines warn about a light of a few voxels, naming its material; the walk does not
-    said = [str(w.message) for w in caught if "voxels only" in str(w.message)]
-    assert len(said) == (1 if visibility == "parallel" else 0)
-    assert all("material 'light' emits from" in m and 'method = "walk"' in m for m in said)
+    # showed too: the floor got 1.83 times what it should (walk; 2.14 times with
+    # parallel lines).  The light's voxel now shoots its light (workers.shoot).
+    g, light, rec = small_light_job(tmp_path, receiver, visibility)
     received, exact = received_and_exact(g, light, rec)
     print(f"small light, {receiver}, {visibility}: {received:.4f} W against {exact:.4f} ({received / exact:.4f})")
-    # Measured here: walk 0.984 (floor) and 0.971 (wall) of exact; parallel lines 1.057
-    # and 0.994.  Over resolutions 12-32 (python bench/small_light.py; README, Emitters
-    # seen edge-on) the walk stayed within 0.971-1.048, parallel lines within
-    # 0.629-1.060: a family's line holds up to two cells of a slab, so it meets a light
-    # of a few voxels with uneven emission weights in other proportions than the walk.
-    # The issue's 5% holds for the walk, the reference method.
-    assert received == pytest.approx(exact, rel=0.05 if visibility == "walk" else 0.12)
+    # Measured here: 1.007 (floor) and 1.010 (wall) of exact, with either method (the
+    # light's own reflectance is 0, so only its shot light reaches the receiver).  Over
+    # resolutions 12-32 (python bench/small_light.py): 0.993-1.019, where the gather
+    # gave 0.971-1.048 (walk) and 0.629-1.060 (parallel lines).
+    assert received == pytest.approx(exact, rel=0.03)
     if receiver == "floor":
         # and the real light at its real place, 4 above the floor: E A F, F = 0.5541
-        assert received == pytest.approx(100.0 * 0.06 * 0.5541, rel=0.1 if visibility == "walk" else 0.15)
+        # (1.062 here: the floor's voxel centres reach 4.25 out, a quarter voxel past its edge)
+        assert received == pytest.approx(100.0 * 0.06 * 0.5541, rel=0.08)
 
 
 @pytest.mark.parametrize("visibility", ["walk", "parallel"])
 @pytest.mark.parametrize("receiver", ["floor", "wall"])
 def test_floating_panel_light_is_not_brighter_edge_on(tmp_path, receiver, visibility):
-    # a 2 x 1.5 panel (4 x 3 voxels, floating): only its outline's sides are open.
-    # Measured: walk 1.038 (floor) and 0.989 (wall) of exact, parallel lines 1.014 and
-    # 0.945; before workers.silhouette 1.140 and 1.491, 1.116 and 1.499
+    # a 2 x 1.5 panel (20 voxels, floating): its outline's
+    # sides are open, and an emitter of under 32 voxels shoots all its voxels.  Before
+    # workers.silhouette the floor got 1.140 and the wall 1.491 of exact (walk), 1.116 and 1.499
+    # (parallel lines); measured here 1.003 and 1.008 with either method
     g, light, rec = small_light_job(tmp_path, receiver, visibility, size=(2.0, 1.5))
     received, exact = received_and_exact(g, light, rec)
     print(f"panel light, {receiver}, {visibility}: {received:.4f} W against {exact:.4f} ({received / exact:.4f})")
-    assert received == pytest.approx(exact, rel=0.05 if visibility == "walk" else 0.08)
+    assert received == pytest.approx(exact, rel=0.04)
 
 
 @pytest.mark.parametrize("visibility", ["walk", "parallel"])
-def test_open_side_light_resumes_exactly(tmp_path, visibility):
-    # a job stopped after one sweep and run again recomputes the open sides' pass
-    # (it is not checkpointed): the same B, bit for bit, as a job never stopped
+def test_larger_panel_shoots_only_its_outline(tmp_path, visibility):
+    # at resolution 32 the panel has 63 voxels: its outline shoots, its inside is gathered
+    # (measured: floor 1.023 with the walk, 1.025 with parallel lines)
+    g, light, rec = small_light_job(tmp_path, "floor", visibility, size=(2.0, 1.5), resolution=32)
+    received, exact = received_and_exact(g, light, rec)
+    print(f"panel light, 63 voxels, {visibility}: {received:.4f} W against {exact:.4f} ({received / exact:.4f})")
+    assert light.sum() >= 32
+    assert received == pytest.approx(exact, rel=0.04)
+
+
+def test_a_small_light_does_not_light_what_lies_behind_it(tmp_path):
+    # a light facing down, a ceiling above it and a black floor: the light's back emits
+    # nothing, so the ceiling stays black (a gathered emitter's voxel gave lines meeting
+    # it from behind its E too)
+    light = quad_mesh(tmp_path / "light.obj", [[-0.15, 4, -0.1], [0.15, 4, -0.1], [0.15, 4, 0.1], [-0.15, 4, 0.1]])
+    floor = quad_mesh(tmp_path / "floor.obj", [[-4, 0, -4], [-4, 0, 4], [4, 0, 4], [4, 0, -4]])
+    ceiling = quad_mesh(tmp_path / "ceiling.obj", [[-4, 6, -4], [4, 6, -4], [4, 6, 4], [-4, 6, 4]])
+    objects = [{"mesh": light, "material": "light"}, {"mesh": floor, "material": "black"},
+               {"mesh": ceiling, "material": "white"}]
+    mats = {"light": {"reflectance": [0.0] * 3, "exitance": [100.0] * 3}, "black": {"reflectance": [0.0] * 3},
+            "white": {"reflectance": [0.7] * 3}}
+    _, g, _ = job(tmp_path, objects, mats, resolution=16, radius=12)
+    names = g.attrs["material_names"]
+    mat = g["voxels/material"][...]
+    b = g["radiosity/B"][...]
+    assert b[mat == names.index("white")].max() == 0.0
+    assert b[mat == names.index("light")].min() > 0
+
+
+@pytest.mark.parametrize("visibility", ["walk", "parallel"])
+def test_shot_light_resumes_exactly(tmp_path, visibility):
+    # a job stopped after one sweep and run again shoots the light again (the shot is
+    # not checkpointed): the same B, bit for bit, as a job never stopped
     light = quad_mesh(tmp_path / "light.obj", [[-0.15, 4, -0.1], [0.15, 4, -0.1], [0.15, 4, 0.1], [-0.15, 4, 0.1]])
     floor = quad_mesh(tmp_path / "floor.obj", [[-4, 0, -4], [-4, 0, 4], [4, 0, 4], [4, 0, -4]])
     wall = quad_mesh(tmp_path / "wall.obj", [[3, 0, -4], [3, 0, 4], [3, 4, 4], [3, 4, -4]])
@@ -342,17 +368,38 @@ def test_floor_under_a_block_is_buried_and_dark(tmp_path, visibility):
     assert b_[floor & outside].min() > 0.05
 
 
-def split_room_job(tmp_path, thickness, visibility):
-    """A closed 2 x 1 x 1 room split at x = 0.99 by a wall ``thickness`` thick, a lamp on its -x side (resolution 80)."""
+def split_room(tmp_path, thickness):
+    """A closed 2 x 1 x 1 room split at x = 0.99 by a wall ``thickness`` thick, a lamp on its -x side: objects, materials."""
     room = box_mesh(tmp_path / "room.obj", (0, 0, 0), (2, 1, 1))
     trimesh.creation.box(bounds=[[0.99, 0, 0], [0.99 + thickness, 1, 1]]).export(tmp_path / "wall.obj")
     lamp = quad_mesh(tmp_path / "lamp.obj", [[0.2, 0.99, 0.2], [0.6, 0.99, 0.2], [0.6, 0.99, 0.6], [0.2, 0.99, 0.6]])
-    mats = {"white": {"reflectance": [0.5, 0.5, 0.5]},
+    mats = {"white": {"reflectance": [0.5, 0.5, 0.5]}, "partition": {"reflectance": [0.5, 0.5, 0.5]},
             "lamp": {"reflectance": [0.0, 0.0, 0.0], "exitance": [10.0, 10.0, 10.0]}}
-    objects = [{"mesh": str(room), "material": "white"}, {"mesh": str(tmp_path / "wall.obj"), "material": "white"},
+    objects = [{"mesh": str(room), "material": "white"}, {"mesh": str(tmp_path / "wall.obj"), "material": "partition"},
                {"mesh": lamp, "material": "lamp"}]
-    _, g, _ = job(tmp_path, objects, mats, resolution=80, radius=10, visibility=visibility)
+    return objects, mats
+
+
+def split_room_job(tmp_path, thickness, visibility):
+    """The job of :func:`split_room` at resolution 80 (a voxel of 0.025)."""
+    _, g, _ = job(tmp_path, *split_room(tmp_path, thickness), resolution=80, radius=10, visibility=visibility)
     return g
+
+
+@pytest.mark.parametrize("thickness, thin", [(0.0125, True), (0.025, False)])
+def test_a_wall_thinner_than_a_voxel_is_reported(tmp_path, thickness, thin):
+    # light leaks through a wall thinner than a voxel (the strict xfail below): the
+    # voxelize stage says so, naming the job file and the wall's material
+    objects, mats = split_room(tmp_path, thickness)
+    config = parse_config({"objects": objects, "materials": mats, "voxelization": {"resolution": 80}},
+                          tmp_path / "job.toml")
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        voxelize_stage(config, JobDir(tmp_path / "job"), verbose=False)
+    said = [str(w.message) for w in caught if "point opposite ways" in str(w.message)]
+    assert len(said) == (1 if thin else 0)
+    if thin:
+        assert "job.toml" in said[0] and "'partition' (" in said[0] and "'white'" not in said[0]
 
 
 @pytest.mark.parametrize("visibility", ["walk", "parallel"])
