@@ -3,6 +3,7 @@
     python bench/mitsuba_reference.py JOBDIR [--samples 4096] [--patch 4] [--subset K] [--camera front --spp 256]
                                              [--store tests/data/cornell_reference.npz]
     python bench/mitsuba_reference.py JOBDIR --reference tests/data/cornell_reference.npz   # no Mitsuba needed
+    python bench/mitsuba_reference.py JOBDIR --reference FILE --seen   # only the voxels the job's cameras see
 
 Computes Mitsuba's radiosity at every voxel of JOBDIR (``pipeline.reference``:
 one radiancemeter per voxel, looking at the voxel's surface point, all of a
@@ -43,10 +44,12 @@ from pipeline import reference as R  # noqa: E402
 @click.option("--store", type=click.Path(dir_okay=False, path_type=Path), default=None, help="Write the reference .npz here.")
 @click.option("--reference", "stored", type=click.Path(exists=True, dir_okay=False, path_type=Path), default=None,
               help="Compare with this stored reference (.npz) instead of rendering one; needs no Mitsuba.")
+@click.option("--seen", is_flag=True,
+              help="Compare only the voxels the job's cameras see (the reference is computed and stored whole).")
 @click.option("--json", "json_out", type=click.Path(dir_okay=False, path_type=Path), default=None, help="Write the report as JSON.")
-def main(job_dir, samples, passes, patch, subset, seed, cameras, spp, store, stored, json_out):
+def main(job_dir, samples, passes, patch, subset, seed, cameras, spp, store, stored, seen, json_out):
     if stored is not None:
-        report = R.compare(job_dir, R.load_reference(stored))
+        report = R.compare(job_dir, _seen_only(job_dir, R.load_reference(stored)) if seen else R.load_reference(stored))
         click.echo(R.format_report(report))
         if json_out is not None:
             json_out.write_text(json.dumps(report, indent=1))
@@ -71,7 +74,7 @@ def main(job_dir, samples, passes, patch, subset, seed, cameras, spp, store, sto
     q = np.percentile(rel[lit], [50, 90, 99])
     click.echo(f"reference    relative standard error per voxel and channel: median {100 * q[0]:.2f}%, "
                f"90% {100 * q[1]:.2f}%, 99% {100 * q[2]:.2f}%")
-    report = R.compare(job_dir, ref)
+    report = R.compare(job_dir, _seen_only(job_dir, ref) if seen else ref)
     click.echo(R.format_report(report, seconds=ref["seconds"], samples=ref["samples"]))
 
     images = []
@@ -96,6 +99,12 @@ def main(job_dir, samples, passes, patch, subset, seed, cameras, spp, store, sto
                       paths_per_second=ref["paths_per_second"], mitsuba_version=ref["mitsuba_version"])
         json_out.write_text(json.dumps(report, indent=1))
     click.echo(f"total        {time.perf_counter() - t0:.1f}s")
+
+
+def _seen_only(job_dir, ref):
+    keep = R.seen_voxels(job_dir)[np.asarray(ref["ids"], np.int64)]
+    click.echo(f"seen         {int(keep.sum())} of the reference's {len(keep)} voxels are seen by the job's cameras")
+    return R.subset_reference(ref, keep)
 
 
 if __name__ == "__main__":

@@ -612,6 +612,41 @@ def load_reference(path) -> dict:
 # comparison
 
 
+def seen_voxels(job_dir, oversample=2) -> np.ndarray:
+    """``(N,) bool``: the voxels the job's cameras see, the first hit of a ray through each pixel.
+
+    Rays are cast through the octree as the display casts them
+    (``workers.render.hit_ids``), at ``oversample`` times each camera's width
+    and height.  A scene's meshes run on where no camera looks (a floor
+    under its walls, the backs of shelves and pictures on a wall): over the
+    seen voxels a comparison measures what the images show.
+    """
+    import zarr
+
+    from pipeline.config import load_config
+    from pipeline.stores import JobDir
+    from workers.render import camera_rays, hit_ids
+
+    job = JobDir(job_dir)
+    config = load_config(job.config_path)
+    group = zarr.open_group(str(job.store_path), mode="r")
+    children = np.asarray(group["octree/children"][...])
+    seen = np.zeros(group["voxels/ijk"].shape[0], bool)
+    for cam in config.cameras:
+        origin, dirs = camera_rays(cam.position, cam.look_at, cam.up, cam.fov, oversample * cam.width,
+                                   oversample * cam.height)
+        ids = hit_ids(children, int(group.attrs["octree_depth"]), np.array(group.attrs["grid_dims"], np.int64),
+                      np.array(group.attrs["grid_origin"], np.float64), float(group.attrs["voxel_size"]), origin, dirs)
+        seen[ids[ids >= 0]] = True
+    return seen
+
+
+def subset_reference(reference, keep) -> dict:
+    """The reference restricted to its voxels where ``keep`` ``(len(ids),) bool`` holds."""
+    n = len(reference["ids"])
+    return {k: (v[keep] if isinstance(v, np.ndarray) and v.ndim >= 1 and len(v) == n else v) for k, v in reference.items()}
+
+
 def compare(job_dir, reference, floor=DEFAULT_FLOOR, b=None) -> dict:
     """Compare a job's B with a reference (from :func:`reference_radiosity` or :func:`load_reference`).
 

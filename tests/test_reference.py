@@ -61,17 +61,49 @@ def _cornell_against_stored(tmp_path_factory, config_path, stored):
     digest = R.scene_hash(load_scene(config), config.scene.background, config.voxelization.resolution)
     if digest != ref["config_hash"]:
         pytest.fail(f"the Cornell scene (triangles, materials) changed since {stored.name} was stored: {R.REGENERATE_HINT}")
-    return R.compare(job, ref)
+    return R.compare(job, ref), job
 
 
 @pytest.fixture(scope="module")
 def cornell_comparison(tmp_path_factory):
-    return _cornell_against_stored(tmp_path_factory, CONFIG, STORED)
+    return _cornell_against_stored(tmp_path_factory, CONFIG, STORED)[0]
 
 
 @pytest.fixture(scope="module")
-def cornell_walk_comparison(tmp_path_factory):
+def cornell_walk_run(tmp_path_factory):
     return _cornell_against_stored(tmp_path_factory, CONFIG_WALK, STORED_WALK)
+
+
+@pytest.fixture(scope="module")
+def cornell_walk_comparison(cornell_walk_run):
+    return cornell_walk_run[0]
+
+
+@pytest.mark.slow
+def test_seen_voxels_are_those_the_camera_sees(cornell_walk_run):
+    # the voxels a camera ray meets first: they face the camera (measured: all but 28 of
+    # 9,862 outside creases, a ray grazing a staircase), none lies under a block
+    import zarr
+
+    from pipeline.config import load_config
+    from pipeline.stores import JobDir
+    from workers.buried import SEALED
+
+    _, job = cornell_walk_run
+    seen = R.seen_voxels(job)
+    g = zarr.open_group(str(JobDir(job).store_path), mode="r")
+    pos, normal = g["voxels/position"][...], g["voxels/normal"][...]
+    crease, buried = g["voxels/crease"][...], g["visibility/buried"][...]
+    (cam,) = load_config(JobDir(job).config_path).cameras
+    facing = ((np.asarray(cam.position) - pos) * normal).sum(axis=1) > 0
+    assert 0.5 < seen.mean() < 0.9  # measured 0.706: the blocks' far sides and what lies under them are not seen
+    assert facing[seen & (crease == 0)].mean() > 0.99
+    assert (buried == SEALED).any() and not seen[buried == SEALED].any()
+    ref = R.load_reference(STORED_WALK)
+    keep = seen[ref["ids"]]
+    sub = R.subset_reference(ref, keep)
+    assert np.array_equal(sub["ids"], ref["ids"][keep]) and np.array_equal(sub["b_ref"], ref["b_ref"][keep])
+    assert sub["samples"] == ref["samples"]
 
 
 # Measured at the default settings (resolution 160, R = 30, parallel lines), 2026-12-17: worst
