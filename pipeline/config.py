@@ -21,6 +21,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import tomllib
+import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -266,6 +267,14 @@ def parse_config(raw: dict, source: Path) -> JobConfig:
             r.fail("material", f"no [materials.{material}] table (defined: {', '.join(sorted(materials)) or 'none'})")
         r.done()
         objects.append(ObjectSpec(mesh=mesh.resolve(), material=material))
+    unused = sorted(set(materials) - {o.material for o in objects})
+    if unused:
+        # a table no object names changes nothing: MTL materials are not overridden by name
+        warnings.warn(
+            f"{source}: {', '.join(f'[materials.{m}]' for m in unused)} not used: an object takes a [materials.NAME] "
+            f"table only where its material key names it, and otherwise keeps its mesh's own MTL Kd / Ke",
+            stacklevel=2,
+        )
 
     r = _Reader(source, "[scene]", raw.get("scene", {}))
     scene = SceneSpec(background=r.vector("background", (0.0, 0.0, 0.0), lo=0.0))

@@ -154,6 +154,15 @@ def test_config_material_overrides_mesh_material(tmp_path):
     assert np.all(scene.triangle_material == 0) and len(scene.triangles) == 32
 
 
+def test_a_materials_table_no_object_names_is_reported(tmp_path):
+    # [materials.light] does not override the MTL's "light" by name: the job warns that
+    # the table is unused, naming the file and the table, instead of ignoring it
+    with pytest.warns(UserWarning, match=r"job.toml: \[materials.light\] not used: an object takes"):
+        config = job(tmp_path, [{"mesh": str(CORNELL / "cornell_box.obj")}],
+                     {"light": {"reflectance": [0.5, 0.5, 0.5], "exitance": [0.0, 0.0, 0.0]}})
+    assert max(m.exitance[0] for m in load_scene(config).materials) > 0  # the MTL's light still emits
+
+
 def test_materials_deduplicated_across_objects(tmp_path):
     box = trimesh.creation.box()
     box.export(tmp_path / "a.stl")
