@@ -49,7 +49,8 @@ from pipeline import reference as R  # noqa: E402
 @click.option("--json", "json_out", type=click.Path(dir_okay=False, path_type=Path), default=None, help="Write the report as JSON.")
 def main(job_dir, samples, passes, patch, subset, seed, cameras, spp, store, stored, seen, json_out):
     if stored is not None:
-        report = R.compare(job_dir, _seen_only(job_dir, R.load_reference(stored)) if seen else R.load_reference(stored))
+        ref = R.load_reference(stored)
+        report = R.compare(job_dir, _seen_only(job_dir, ref) if seen else ref)
         click.echo(R.format_report(report))
         if json_out is not None:
             json_out.write_text(json.dumps(report, indent=1))

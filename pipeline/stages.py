@@ -290,6 +290,12 @@ def _fill_rims(weight, column_area, rim, material, mesh_area, rounds=8):
     return weight
 
 
+def _voxel_area(normal):
+    # voxel^2 of surface one voxel stands for (its column): a digital plane has
+    # one voxel per column along its dominant axis
+    return 1.0 / np.abs(np.asarray(normal, np.float64)).max(axis=1)
+
+
 def emission_weights(normal, covered, share, crease, material, mesh_area, h, rim=None, rim_area=None):
     """Fraction of its exitance each voxel emits, ``(N,) float64``.
 
@@ -320,7 +326,7 @@ def emission_weights(normal, covered, share, crease, material, mesh_area, h, rim
 
     mesh_area : (M,) world units^2 per material, h : voxel size.
     """
-    column = 1.0 / np.abs(normal.astype(np.float64)).max(axis=1)
+    column = _voxel_area(normal)
     # shares are sums of float32 sample weights: snap the whole ones
     share = np.where(share > 1.0 - 1e-5, 1.0, share)
     weight = np.where(crease > 0, 1.0, np.where(share > 0, np.minimum(share, 1.0), np.minimum(covered / column, 1.0)))
@@ -790,19 +796,20 @@ def propagation_stage(config: JobConfig, job: JobDir, vox: Voxels, vis: Visibili
     # (workers.shoot); the sweeps iterate on G = B - E(shot), gathering only the
     # reflected part of those voxels' B
     shot, emit_sweep = np.zeros(n, bool), emit
+    t0 = time.perf_counter()
     if emitting.any():
-        t0 = time.perf_counter()
         sides = open_sides(vox.ijk, vox.nq, vox.children, vox.depth, emitting & (vox.crease == 0))
         counts = np.bincount(vox.material[emitting], minlength=len(vox.material_names))
         shot = ((sides != 0) | (emitting & (counts[vox.material] < SMALL_EMITTER_VOXELS))) & (buried == OPEN)
-        if shot.any():
-            received, sent = _shoot(vox, vis, wdir, scale, emit, shot, buried)
-            emit_sweep = np.where(shot[:, None], 0.0, emit) + rho * received
-            power = (emit[shot] * _voxel_area(vox.normal[shot])[:, None]).sum(axis=0)
-            say(f"propagate    {int(np.count_nonzero(shot))} emitter voxels (open sides, or an emitter of under "
-                f"{SMALL_EMITTER_VOXELS} voxels) shot their light along {_direction_count(vox, vis, shot)} lines, "
-                f"{_share(sent, power)} of it delivered to a surface, {time.perf_counter() - t0:.1f}s", verbose)
-    emit_kept = np.where(shot[:, None], 0.0, emit) if shot.any() else emit  # the E the sweeps carry
+    # the E the sweeps carry, and the shot voxels' E the job adds back at the end
+    emit_kept = np.where(shot[:, None], 0.0, emit) if shot.any() else emit
+    emit_shot = emit - emit_kept
+    if shot.any():
+        received, lines, share = _shoot(vox, vis, wdir, scale, emit, shot, buried)
+        emit_sweep = emit_kept + rho * received
+        say(f"propagate    {int(np.count_nonzero(shot))} emitter voxels (open sides, or an emitter of under "
+            f"{SMALL_EMITTER_VOXELS} voxels) shot their light along {lines} lines, {share} of it delivered to a "
+            f"surface, {time.perf_counter() - t0:.1f}s", verbose)
 
     key = propagation_key(vox, vis, config, bool(shot.any()))
     start = load_checkpoint(job, key, n)
@@ -825,7 +832,7 @@ def propagation_stage(config: JobConfig, job: JobDir, vox: Voxels, vis: Visibili
     job.set_status(stage="propagate")
     if p.anderson:
         return _anderson_loop(config, job, sweep, key, q, b, emit_kept, it0, start[1] if start else {}, history, verbose,
-                              emit - emit_kept)
+                              emit_shot)
 
     converged = bool(history and history[-1]["bound"] < p.tolerance)
     it = it0
@@ -868,7 +875,7 @@ def propagation_stage(config: JobConfig, job: JobDir, vox: Voxels, vis: Visibili
             )
             converged = bound < p.tolerance
 
-    return _finish_propagation(config, job, key, b + (emit - emit_kept), it, history, it0, converged, verbose)
+    return _finish_propagation(config, job, key, b + emit_shot, it, history, it0, converged, verbose)
 
 
 # An emitting material of fewer voxels shoots all of them, not only those with
@@ -876,7 +883,8 @@ def propagation_stage(config: JobConfig, job: JobDir, vox: Voxels, vis: Visibili
 # seldom: a line of a family holds up to two cells of a slab, and where the
 # first is a shot voxel of the outline it hides the one behind it.  A 2 x 1.5
 # panel of 12 and 20 voxels gave 0.84 to 0.95 of its irradiance with only its
-# outline shot, of 30 to 63 voxels 0.98 to 1.03 (bench/small_light.py --panel).
+# outline shot, of 30 to 63 voxels 0.98 to 1.03 (bench/small_light.py --panel on
+# that version, not kept).
 SMALL_EMITTER_VOXELS = 32
 
 
@@ -1130,19 +1138,15 @@ def _lines_sweep(job, vox, vis, wdir, scale, emit, rho, background, buried):
 SHOOT_BATCH = 1024
 
 
-def _voxel_area(normal):
-    # voxel^2 of surface one voxel stands for: a digital plane has one voxel per
-    # column along its dominant axis (as pipeline.stages.emission_weights counts it)
-    return 1.0 / np.abs(np.asarray(normal, np.float64)).max(axis=1)
-
-
 def _shoot(vox, vis, wdir, scale, emit, shot, buried):
-    """Irradiance ``(N, 3)`` W/m^2 the ``shot`` voxels' emitted light gives each voxel, and the power delivered.
+    """Irradiance ``(N, 3)`` W/m^2 the ``shot`` voxels' emitted light gives each voxel; the lines shot; the share delivered.
 
-    Each shot voxel sends its power along the walk's line of every front
-    direction of the sphere (``workers.shoot``), in batches of SHOOT_BATCH
-    voxels.  ``sent (3,)``: W per voxel^2 delivered to front hemispheres.
+    Each shot voxel (OPEN, see ``workers.buried``) sends its power along the
+    walk's line of every front direction of the sphere (``workers.shoot``),
+    in batches of SHOOT_BATCH voxels.  The share is the part of the shot
+    voxels' power E a that reached a receiver's front, as a percentage.
     """
+    from workers.lines import NO_DIRECTION
     from workers.shoot import shoot_lines, shot_irradiance
 
     ids = np.flatnonzero(shot).astype(np.int64)
@@ -1150,22 +1154,15 @@ def _shoot(vox, vis, wdir, scale, emit, shot, buried):
     area = _voxel_area(vox.normal)
     out = np.zeros((vox.n, 3))
     sent = np.zeros(3)
+    lines = 0
     for i in range(0, len(ids), SHOOT_BATCH):
         batch = ids[i : i + SHOOT_BATCH]
         hits = shoot_lines(vox.children, vox.depth, dims, vox.ijk, vox.nq, vox.crease, vis.offsets, batch)
+        lines += int(np.count_nonzero(hits != NO_DIRECTION))
         sent += shot_irradiance(hits, batch, vis.offsets, wdir, scale, emit, area, vox.nq, vox.ijk, buried, out)
-    return out, sent
-
-
-def _direction_count(vox, vis, shot):
-    # front directions of the shot voxels: the lines shot
-    return int(front_counts(vox.nq[shot], vis.offsets).sum())
-
-
-def _share(sent, power):
-    # the share of the shot power that reached a front hemisphere, as a percentage
-    total = float(power.sum())
-    return f"{100.0 * float(sent.sum()) / total:.1f}%" if total > 0 else "none"
+    power = float((emit[ids] * area[ids, None]).sum())
+    share = f"{100.0 * float(sent.sum()) / power:.1f}%" if power > 0 else "none"
+    return out, lines, share
 
 
 # ----------------------------------------------------------------------------

@@ -27,7 +27,7 @@ def scene(light, light_normal, floor_y=2, half=20):
     return ijk, quantize_normals(nrm), build_octree(ijk, depth), depth, x
 
 
-def shoot(ijk, nq, children, depth, x, radius=20):
+def shoot(ijk, nq, children, depth, x, radius=20, area=None):
     offsets, solid = discrete_sphere(radius)
     wdir = direction_weights(offsets, solid)
     scale, _ = weight_scales(nq, offsets, solid, True)
@@ -35,7 +35,7 @@ def shoot(ijk, nq, children, depth, x, radius=20):
     hits = shoot_lines(children, depth, np.asarray(DIMS, np.int64), ijk, nq, np.zeros(len(ijk), np.int8), offsets, ids)
     emit = np.zeros((len(ijk), 3))
     emit[x] = 100.0
-    area = np.ones(len(ijk))  # axis-aligned surfaces: one voxel^2 each
+    area = np.ones(len(ijk)) if area is None else area  # axis-aligned surfaces: one voxel^2 each
     out = np.zeros((len(ijk), 3))
     sent = shot_irradiance(hits, ids, offsets, wdir, scale, emit, area, nq, ijk, np.full(len(ijk), OPEN, np.int8), out)
     return out, sent, hits
@@ -86,6 +86,21 @@ def test_a_light_over_a_floor_gives_each_voxel_its_point_to_centre_irradiance():
     # under it got 1.0091 (1.0981 without the factor)
     near = (np.abs(d[:, 0]) <= 4) & (np.abs(d[:, 2]) <= 4)
     assert got[near].sum() == pytest.approx(exact[near].sum(), rel=0.03)
+
+
+def test_the_light_goes_by_the_areas_of_shooter_and_receiver():
+    # a voxel standing for twice the surface sends twice the power; a receiver standing
+    # for twice the surface gets the same power over twice the area (half the irradiance)
+    ijk, nq, children, depth, x = scene((24, 10, 24), (0.0, -1.0, 0.0))
+    out, sent, _ = shoot(ijk, nq, children, depth, x)
+    area = np.ones(len(ijk))
+    area[x] = 2.0
+    floor = np.flatnonzero(np.arange(len(ijk)) != x)
+    area[floor[::2]] = 3.0
+    out2, sent2, _ = shoot(ijk, nq, children, depth, x, area=area)
+    assert sent2[0] == pytest.approx(2 * sent[0], rel=1e-12)
+    assert np.allclose(out2[floor, 0], 2 * out[floor, 0] / area[floor], rtol=1e-12, atol=0)
+    assert sent2[0] == pytest.approx((out2[:, 0] * area).sum(), rel=1e-12)
 
 
 def test_a_light_facing_away_lights_nothing():

@@ -12,6 +12,7 @@ import pipeline
 from pipeline.config import parse_config
 from pipeline.stages import voxelize_stage
 from pipeline.stores import JobDir, visibility_rows
+from workers.silhouette import open_sides
 
 
 def box_mesh(path, lo=(0, 0, 0), hi=(1, 1, 1), inward=True):
@@ -223,6 +224,10 @@ def test_larger_panel_shoots_only_its_outline(tmp_path, visibility):
     received, exact = received_and_exact(g, light, rec)
     print(f"panel light, 63 voxels, {visibility}: {received:.4f} W against {exact:.4f} ({received / exact:.4f})")
     assert light.sum() >= 32
+    # an inside that is gathered: light voxels with no open side (measured 35, and 28 on the outline)
+    sides = open_sides(g["voxels/ijk"][...], g["voxels/normal_int"][...], g["octree/children"][...],
+                       g.attrs["octree_depth"], light & (g["voxels/crease"][...] == 0))
+    assert (sides[light] == 0).sum() >= 10 and (sides[light] != 0).sum() >= 10
     assert received == pytest.approx(exact, rel=0.04)
 
 

@@ -36,9 +36,9 @@ A line reaches y's front hemisphere only where ``v . n_y < 0``: one that
 meets y from behind or edge-on delivers nothing (y's gather never looks
 that way), so a shot emitter is one-sided, and so do lines that leave the
 grid, lines into a solid (the walk returns x itself, ``workers.lines.
-into_solid``) and lines the buried rule drops on either end
+into_solid``) and lines the buried rule drops at the receiver
 (``workers.buried``: none of a SEALED voxel, only the escaping ones of a
-PARTIAL voxel).
+PARTIAL voxel).  Only OPEN voxels shoot.
 """
 
 import numpy as np
@@ -90,7 +90,8 @@ def centre_factor(x, y, v0, v1, v2, ijk, nq):
     ``w / K(p)`` sums over them to the area they measure, so with this
     factor y gets the light at its centre, ``E a(x) K(c_y) / pi``, over that
     area (for a floor 8 voxels under a light, its near faces took 5.7%
-    more of the light's power than the surface through the centres).  The
+    more of the light's power than the surface through the centres, in the
+    pipeline's small-light scene; 1.5% on the wider floor of tests/test_shoot.py).  The
     walk's gather does the same on its side: a small emitter's cube shows
     its silhouette about its centre.
 
@@ -136,9 +137,13 @@ def shot_irradiance(hits, ids, offsets, wdir, scale, emit, area, nq, ijk, buried
 
     ``out[y] += E(x) a(x) w(x, v) f / a(y)`` for each line of x that meets y in
     y's front hemisphere (module docstring), ``f`` from :func:`centre_factor`.
-    ``wdir (D,)``: ``A(v) / |v|``, ``scale (N,)``: the sweeps' per-voxel factor
+    ``ids`` must be OPEN voxels (``workers.buried``): a buried voxel's lines
+    see itself, so the propagation does not shoot from one.  ``wdir (D,)``:
+    ``A(v) / |v|``, ``scale (N,)``: the sweeps' per-voxel factor
     (``workers.propagate.weight_scales``), so ``w = scale[x] (v . nq_x)
-    wdir[d]``; ``emit (N, 3)`` W/m^2, ``area (N,)`` voxel^2.
+    wdir[d]``; ``emit (N, 3)`` W/m^2, ``area (N,)`` voxel^2, ``buried (N,)``
+    the receivers' state: none of a SEALED voxel's lines, only the escaping
+    ones of a PARTIAL voxel.
 
     Returns the power delivered, ``(3,)`` in W per voxel^2 (the rest left the
     grid, met a surface from behind, or passed its receiver's surface).
@@ -147,9 +152,6 @@ def shot_irradiance(hits, ids, offsets, wdir, scale, emit, area, nq, ijk, buried
     for r in range(ids.shape[0]):
         x = ids[r]
         ix = index(x)
-        if buried[ix] == SEALED:
-            continue
-        partial = buried[ix] == PARTIAL
         p = area[ix] * scale[ix]
         for d in range(offsets.shape[0]):
             y = hits[r, d]
@@ -159,8 +161,6 @@ def shot_irradiance(hits, ids, offsets, wdir, scale, emit, area, nq, ijk, buried
             v0 = np.int64(offsets[d, 0])
             v1 = np.int64(offsets[d, 1])
             v2 = np.int64(offsets[d, 2])
-            if partial and not _escapes(x, y, v0, v1, v2, nq, ijk):
-                continue
             if buried[iy] == SEALED or (buried[iy] == PARTIAL and not _escapes(y, x, -v0, -v1, -v2, nq, ijk)):
                 continue
             f = centre_factor(x, y, v0, v1, v2, ijk, nq)
