@@ -754,7 +754,7 @@ class Radiosity:
     resumed_from: int
 
 
-def propagation_key(vox: Voxels, vis: Visibility, config: JobConfig, shoots: bool = False) -> str:
+def propagation_key(vox: Voxels, vis: Visibility, config: JobConfig, shot: np.ndarray | None = None) -> str:
     p = config.propagation
     return _digest(
         vis.key, vox.material, vox.reflectance, vox.exitance, vox.emission_weight, config.scene.background, p.method,
@@ -767,9 +767,13 @@ def propagation_key(vox: Voxels, vis: Visibility, config: JobConfig, shoots: boo
         ("error_scale", "reflected"),
         # the lines that escape at a solid's foot keep their hits (workers.buried, 12-17, second change)
         ("buried", "partial"),
-        # emitter voxels with open cube sides shoot their light (workers.shoot, 12-18, second
-        # change: before, the gather took a share of it); jobs without keep their keys
-        *([("emitter_sides", "shot")] if shoots else []),
+        # the emitter voxels that shoot their light (workers.shoot, 12-18, second change:
+        # before, the gather took a share of it), by id: which voxels shoot follows from
+        # rules (open sides, SMALL_EMITTER_VOXELS) a checkpoint must not outlive; jobs
+        # without keep their keys
+        # (the ids as an array part of their own: _digest hashes arrays by their bytes, the
+        # repr of a tuple would cut a long array short)
+        *([("emitter_sides", "shot"), np.flatnonzero(shot)] if shot is not None and shot.any() else []),
     )
 
 
@@ -811,7 +815,7 @@ def propagation_stage(config: JobConfig, job: JobDir, vox: Voxels, vis: Visibili
             f"{SMALL_EMITTER_VOXELS} voxels) shot their light along {lines} lines, {share} of it delivered to a "
             f"surface, {time.perf_counter() - t0:.1f}s", verbose)
 
-    key = propagation_key(vox, vis, config, bool(shot.any()))
+    key = propagation_key(vox, vis, config, shot)
     start = load_checkpoint(job, key, n)
     if start:
         it0, state, history = start
