@@ -1,19 +1,14 @@
 """Job configuration: frozen dataclasses loaded from a TOML file.
 
 Every error names the file and the key (``cornell.toml: [visibility] radius:
-must be > 0, got -3``) so a user can fix the config without reading code.  The
-config is passed explicitly to every stage; there is no global state.
+must be >= 1.0, got 0``) so a user can fix the config without reading code.
+The config is passed explicitly to every stage; there is no global state.
 
-Keys (all documented in README.md, section "Configuration"):
-
-``[[objects]]``        ``mesh`` (path, relative to the config file), ``material`` (optional)
-``[materials.NAME]``   ``reflectance = [r, g, b]`` in [0, 1), ``exitance = [r, g, b]`` >= 0 W/m^2
-``[scene]``            ``background = [r, g, b]`` exitance seen by lines that leave the grid
-``[voxelization]``     ``resolution`` (voxels along the longest side of the scene bounds)
-``[visibility]``       ``radius`` (R), ``method``, ``shard_voxels``, ``chunk_voxels``, ``pairs_per_shard``, ``chunk_entries``
-``[propagation]``      ``method``, ``max_iterations``, ``tolerance``, ``normalize_weights``, ``direction_weights``, ``extrapolate``, ``anderson``
-``[[cameras]]``        ``name``, ``position``, ``look_at``, ``up``, ``fov``, ``width``, ``height``
-``[cluster]``          ``workers``, ``scheduler``
+Every key is declared once, in :data:`KEYS` (section, key, kind, default,
+bounds, meaning).  The parser reads its defaults and bounds there and refuses
+any key not declared, and ``python -m pipeline.doctables`` prints the same
+table into docs/configuration.md, so the documentation cannot drift from the
+parser.
 """
 
 from __future__ import annotations
@@ -75,7 +70,8 @@ class VisibilitySpec:
         lines, one O(N) pass per direction pair; streams of one direction).
     shard_voxels, chunk_voxels : walk only, voxels per dask task / per zarr chunk.
     pairs_per_shard : parallel only, direction pairs per dask task; 0 picks
-        about 16 M entries (64 MB before compression) per task.
+        about 2**25 entries (32 M, 128 MB of int32 before compression) per
+        task, ``pipeline.stages.SHARD_ENTRIES``.
     chunk_entries : parallel only, int32 entries per zarr chunk.
     """
 
@@ -89,17 +85,21 @@ class VisibilitySpec:
 
 @dataclass(frozen=True)
 class PropagationSpec:
+    """How the sweeps relax B = E + rho * sum_v B(I(x, v)) cos A(v).
+
+    direction_weights : "voronoi" (the solid angle of the directions nearest
+        to v, ``workers.sphere.voronoi_solid_angles``) or "faces" (the
+        paper's A(v), the solid angle of v's frontier faces).
+    anderson : depth m of Anderson mixing (``workers.accelerate``); 0 is off.
+        When on it replaces the extrapolation.
+    """
+
     method: str = "gauss-seidel"
     max_iterations: int = 200
     tolerance: float = 1e-3
     normalize_weights: bool = True
-    # weight of a direction: "voronoi" (the solid angle of the directions
-    # nearest to it, workers.sphere.voronoi_solid_angles) or "faces" (the
-    # paper's A(v), the solid angle of its frontier faces, biased near the axes)
     direction_weights: str = "voronoi"
     extrapolate: bool = True
-    # depth m of Anderson mixing (workers.accelerate.anderson_mix); 0: off.
-    # When on it replaces the extrapolation.
     anderson: int = 0
 
 
@@ -142,33 +142,171 @@ class JobConfig:
 
 
 # ----------------------------------------------------------------------------
-# loading
+# the keys
 
-_TOP_KEYS = {"objects", "materials", "scene", "voxelization", "visibility", "propagation", "cameras", "cluster"}
+REQUIRED = type("Required", (), {"__repr__": lambda self: "REQUIRED"})()
+"""Default of a key that must be given."""
+
+
+@dataclass(frozen=True)
+class Key:
+    """One config key: where it lives, what it holds, its default and bounds.
+
+    section : the TOML table as a user writes it: ``"[visibility]"``,
+        ``"[[objects]]"`` (an array of tables), ``"[materials.NAME]"``.
+    kind : "integer", "number" (a finite float), "vector" (three finite
+        numbers), "string", "boolean" or "path" (a string, relative to the
+        config file).
+    default : the value when the key is absent; :data:`REQUIRED` if it must
+        be given; None for "not set".
+    lo, hi : bounds (every component, for a vector); ``lo_open`` / ``hi_open``
+        make them strict.
+    choices : the allowed strings.
+    shown : the default as the documentation prints it, where it is not one
+        value (it depends on another key).
+    meaning : one sentence for the documentation.
+    """
+
+    section: str
+    key: str
+    kind: str
+    default: object
+    meaning: str
+    lo: float | None = None
+    hi: float | None = None
+    lo_open: bool = False
+    hi_open: bool = False
+    choices: tuple[str, ...] | None = None
+    shown: str | None = None
+
+
+_V, _P, _C = VisibilitySpec, PropagationSpec, CameraSpec
+
+KEYS: tuple[Key, ...] = (
+    Key("[[objects]]", "mesh", "path", REQUIRED,
+        "a mesh file trimesh loads: OBJ (+MTL), PLY, STL, glTF/GLB, relative to the config file; "
+        "the scene needs at least one object"),
+    Key("[[objects]]", "material", "string", None,
+        "name of a `[materials.NAME]` table that overrides the mesh's own materials; without it the "
+        "MTL's `Kd` gives the reflectance and `Ke` the exitance (meshes without an MTL need it)"),
+    Key("[materials.NAME]", "reflectance", "vector", REQUIRED,
+        "RGB reflectance, the paper's rho; a table applies only to the objects whose `material` names it, "
+        "and a table no object names is reported with a warning",
+        lo=0.0, hi=1.0, hi_open=True),
+    Key("[materials.NAME]", "exitance", "vector", MaterialSpec.exitance,
+        "RGB exitance E in W/m^2, the paper's E (emitted radiance is E/pi)", lo=0.0),
+    Key("[scene]", "background", "vector", SceneSpec.background,
+        "exitance in W/m^2 seen by the lines that leave the grid (an open sky)", lo=0.0),
+    Key("[voxelization]", "resolution", "integer", VoxelizationSpec.resolution,
+        "voxels along the longest side of the scene bounds: the voxel size is h = longest side / resolution",
+        lo=4, hi=4096),
+    Key("[visibility]", "radius", "number", _V.radius,
+        "R, the radius in voxels of the discrete sphere of directions", lo=1.0, hi=200.0),
+    Key("[visibility]", "method", "string", _V.method,
+        '"walk": the paper\'s octree line walk, one line per voxel and direction; "parallel": families '
+        "of parallel discrete lines, one O(N) pass per direction pair", choices=("walk", "parallel")),
+    Key("[visibility]", "shard_voxels", "integer", _V.shard_voxels,
+        "walk: voxels per dask task; a multiple of `chunk_voxels`", lo=1),
+    Key("[visibility]", "chunk_voxels", "integer", _V.chunk_voxels,
+        "walk: rows per zarr chunk of `visibility/hits`", lo=1),
+    Key("[visibility]", "pairs_per_shard", "integer", _V.pairs_per_shard,
+        "parallel: direction pairs per dask task; 0 picks about 2**25 entries (128 MB of int32) per task",
+        lo=0),
+    Key("[visibility]", "chunk_entries", "integer", _V.chunk_entries,
+        "parallel: int32 entries per zarr chunk of `visibility/lines`", lo=1024),
+    Key("[propagation]", "method", "string", _P.method,
+        '"gauss-seidel" (in place) or "jacobi"; parallel lines allow only "jacobi", their default',
+        choices=("jacobi", "gauss-seidel"), shown='"gauss-seidel" (walk), "jacobi" (parallel)'),
+    Key("[propagation]", "max_iterations", "integer", _P.max_iterations, "the most sweeps", lo=1),
+    Key("[propagation]", "tolerance", "number", _P.tolerance,
+        "stop once the bound on the remaining error of B, change * q / (1 - q), relative to max |B - E|, "
+        "falls below this", lo=0.0, lo_open=True),
+    Key("[propagation]", "normalize_weights", "boolean", _P.normalize_weights,
+        "divide each voxel's weights cos * A(v) by their sum; false gives the paper's raw weights"),
+    Key("[propagation]", "direction_weights", "string", _P.direction_weights,
+        '"voronoi": A(v) is the solid angle of v\'s spherical Voronoi cell; "faces": the paper\'s A(v), '
+        "the solid angle of v's frontier faces", choices=("voronoi", "faces")),
+    Key("[propagation]", "extrapolate", "boolean", _P.extrapolate,
+        "every other sweep, step ahead along the last change by a step that stays below the fixed point"),
+    Key("[propagation]", "anderson", "integer", _P.anderson,
+        "depth m of Anderson mixing of the last m + 1 sweeps, in place of the extrapolation; 0 is off",
+        lo=0, hi=8),
+    Key("[[cameras]]", "name", "string", "camera0", "image file stem", shown='"camera0", "camera1", ...'),
+    Key("[[cameras]]", "position", "vector", REQUIRED, "world coordinates of the pinhole"),
+    Key("[[cameras]]", "look_at", "vector", REQUIRED, "world point the camera looks at; not its position"),
+    Key("[[cameras]]", "up", "vector", _C.up, "world up; not parallel to the viewing direction"),
+    Key("[[cameras]]", "fov", "number", _C.fov, "vertical field of view in degrees", lo=0.0, lo_open=True, hi=179.0),
+    Key("[[cameras]]", "width", "integer", _C.width, "image width in pixels", lo=1, hi=16384),
+    Key("[[cameras]]", "height", "integer", _C.height, "image height in pixels", lo=1, hi=16384),
+    Key("[cluster]", "workers", "integer", ClusterSpec.workers,
+        "LocalCluster worker processes; 0 is one per core", lo=0),
+    Key("[cluster]", "scheduler", "string", ClusterSpec.scheduler,
+        "address of an existing dask scheduler; unset starts a LocalCluster"),
+)
+
+_KEY = {(k.section, k.key): k for k in KEYS}
+_DECLARED = object()  # Reader.read: take the declared default
+
+
+def _top_name(section: str) -> str:
+    """``"[[objects]]"`` -> ``"objects"``, ``"[materials.NAME]"`` -> ``"materials"``."""
+    return section.strip("[]").split(".")[0]
+
+
+_TOP_KEYS = {_top_name(k.section) for k in KEYS}
+
+
+# ----------------------------------------------------------------------------
+# loading
 
 
 class _Reader:
-    """Typed access to one TOML table, with errors that name file and key."""
+    """Typed access to one TOML table, with errors that name file and key.
 
-    def __init__(self, source: Path, where: str, table):
+    ``section`` is the table's name in :data:`KEYS`; ``where`` names it in
+    errors (``"[[cameras]] #2"``, ``"[materials.grey]"``).
+    """
+
+    def __init__(self, source: Path, section: str, table, where: str | None = None):
+        where = where or section
         if not isinstance(table, dict):
             raise ConfigError(f"{source}: {where}: must be a table, got {table!r}")
-        self.source, self.where, self.table = source, where, table
-        self.used: set[str] = set()
+        self.source, self.section, self.where, self.table = source, section, where, table
+        self.known = sorted(k.key for k in KEYS if k.section == section)
 
     def fail(self, key, message):
         raise ConfigError(f"{self.source}: {self.where} {key}: {message}")
 
-    def get(self, key, default=None, required=False):
-        self.used.add(key)
+    def read(self, key, default=_DECLARED):
+        """The value of a declared key, checked against its kind and bounds.
+
+        ``default`` overrides the declared default where it depends on
+        another key (the propagation method, a camera's name).
+        """
+        spec = _KEY[(self.section, key)]
+        if default is _DECLARED:
+            default = spec.default
+        required = default is REQUIRED
+        default = None if required else default
+        if spec.kind in ("integer", "number"):
+            return self._number(key, default, integer=spec.kind == "integer", lo=spec.lo, hi=spec.hi,
+                                lo_open=spec.lo_open, required=required)
+        if spec.kind == "vector":
+            return self._vector(key, default, lo=spec.lo, hi_open=spec.hi if spec.hi_open else None,
+                                required=required)
+        if spec.kind in ("string", "path"):
+            return self._string(key, default, choices=spec.choices, required=required)
+        return self._boolean(key, default)
+
+    def _get(self, key, default=None, required=False):
         if key not in self.table:
             if required:
                 self.fail(key, "missing (required)")
             return default
         return self.table[key]
 
-    def number(self, key, default=None, *, integer=False, lo=None, hi=None, lo_open=False, required=False):
-        value = self.get(key, default, required)
+    def _number(self, key, default=None, *, integer=False, lo=None, hi=None, lo_open=False, required=False):
+        value = self._get(key, default, required)
         if value is None:
             return None
         ok_types = (int,) if integer else (int, float)
@@ -180,8 +318,8 @@ class _Reader:
             self.fail(key, f"must be <= {hi}, got {value!r}")
         return int(value) if integer else float(value)
 
-    def vector(self, key, default=None, *, lo=None, hi_open=None, required=False):
-        value = self.get(key, default, required)
+    def _vector(self, key, default=None, *, lo=None, hi_open=None, required=False):
+        value = self._get(key, default, required)
         if value is None:
             return None
         if not isinstance(value, (list, tuple)) or len(value) != 3 or not all(
@@ -194,8 +332,8 @@ class _Reader:
             self.fail(key, f"every component must be < {hi_open}, got {value!r}")
         return tuple(float(c) for c in value)
 
-    def string(self, key, default=None, *, choices=None, required=False):
-        value = self.get(key, default, required)
+    def _string(self, key, default=None, *, choices=None, required=False):
+        value = self._get(key, default, required)
         if value is None:
             return None
         if not isinstance(value, str):
@@ -204,16 +342,16 @@ class _Reader:
             self.fail(key, f"must be one of {', '.join(map(repr, choices))}, got {value!r}")
         return value
 
-    def boolean(self, key, default):
-        value = self.get(key, default)
+    def _boolean(self, key, default):
+        value = self._get(key, default)
         if not isinstance(value, bool):
             self.fail(key, f"must be true or false, got {value!r}")
         return value
 
     def done(self):
-        unknown = sorted(set(self.table) - self.used)
+        unknown = sorted(set(self.table) - set(self.known))
         if unknown:
-            self.fail(unknown[0], f"unknown key (known: {', '.join(sorted(self.used))})")
+            self.fail(unknown[0], f"unknown key (known: {', '.join(self.known)})")
 
 
 def load_config(path) -> JobConfig:
@@ -242,12 +380,8 @@ def parse_config(raw: dict, source: Path) -> JobConfig:
     if not isinstance(mats_raw, dict):
         raise ConfigError(f"{source}: [materials]: must be a table of [materials.NAME] tables")
     for name, table in mats_raw.items():
-        r = _Reader(source, f"[materials.{name}]", table)
-        materials[name] = MaterialSpec(
-            name=name,
-            reflectance=r.vector("reflectance", required=True, lo=0.0, hi_open=1.0),
-            exitance=r.vector("exitance", (0.0, 0.0, 0.0), lo=0.0),
-        )
+        r = _Reader(source, "[materials.NAME]", table, where=f"[materials.{name}]")
+        materials[name] = MaterialSpec(name=name, reflectance=r.read("reflectance"), exitance=r.read("exitance"))
         r.done()
 
     objs_raw = raw.get("objects")
@@ -257,12 +391,12 @@ def parse_config(raw: dict, source: Path) -> JobConfig:
         raise ConfigError(f"{source}: objects: must be an array of tables [[objects]]")
     objects = []
     for n, table in enumerate(objs_raw):
-        r = _Reader(source, f"[[objects]] #{n + 1}", table)
-        mesh = Path(r.string("mesh", required=True))
+        r = _Reader(source, "[[objects]]", table, where=f"[[objects]] #{n + 1}")
+        mesh = Path(r.read("mesh"))
         mesh = mesh if mesh.is_absolute() else (source.parent / mesh)
         if not mesh.is_file():
             r.fail("mesh", f"file not found: {mesh}")
-        material = r.string("material")
+        material = r.read("material")
         if material is not None and material not in materials:
             r.fail("material", f"no [materials.{material}] table (defined: {', '.join(sorted(materials)) or 'none'})")
         r.done()
@@ -277,21 +411,21 @@ def parse_config(raw: dict, source: Path) -> JobConfig:
         )
 
     r = _Reader(source, "[scene]", raw.get("scene", {}))
-    scene = SceneSpec(background=r.vector("background", (0.0, 0.0, 0.0), lo=0.0))
+    scene = SceneSpec(background=r.read("background"))
     r.done()
 
     r = _Reader(source, "[voxelization]", raw.get("voxelization", {}))
-    vox = VoxelizationSpec(resolution=r.number("resolution", VoxelizationSpec.resolution, integer=True, lo=4, hi=4096))
+    vox = VoxelizationSpec(resolution=r.read("resolution"))
     r.done()
 
     r = _Reader(source, "[visibility]", raw.get("visibility", {}))
     vis = VisibilitySpec(
-        radius=r.number("radius", VisibilitySpec.radius, lo=1.0, hi=200.0),
-        method=r.string("method", VisibilitySpec.method, choices=("walk", "parallel")),
-        shard_voxels=r.number("shard_voxels", VisibilitySpec.shard_voxels, integer=True, lo=1),
-        chunk_voxels=r.number("chunk_voxels", VisibilitySpec.chunk_voxels, integer=True, lo=1),
-        pairs_per_shard=r.number("pairs_per_shard", VisibilitySpec.pairs_per_shard, integer=True, lo=0),
-        chunk_entries=r.number("chunk_entries", VisibilitySpec.chunk_entries, integer=True, lo=1024),
+        radius=r.read("radius"),
+        method=r.read("method"),
+        shard_voxels=r.read("shard_voxels"),
+        chunk_voxels=r.read("chunk_voxels"),
+        pairs_per_shard=r.read("pairs_per_shard"),
+        chunk_entries=r.read("chunk_entries"),
     )
     if vis.shard_voxels % vis.chunk_voxels:
         r.fail("shard_voxels", f"must be a multiple of chunk_voxels ({vis.chunk_voxels}), got {vis.shard_voxels}")
@@ -302,13 +436,13 @@ def parse_config(raw: dict, source: Path) -> JobConfig:
     # needs the walk's rows; the parallel store holds one direction at a time.
     method_default = "jacobi" if vis.method == "parallel" else PropagationSpec.method
     prop = PropagationSpec(
-        method=r.string("method", method_default, choices=("jacobi", "gauss-seidel")),
-        max_iterations=r.number("max_iterations", PropagationSpec.max_iterations, integer=True, lo=1),
-        tolerance=r.number("tolerance", PropagationSpec.tolerance, lo=0.0, lo_open=True),
-        normalize_weights=r.boolean("normalize_weights", PropagationSpec.normalize_weights),
-        direction_weights=r.string("direction_weights", PropagationSpec.direction_weights, choices=("voronoi", "faces")),
-        extrapolate=r.boolean("extrapolate", PropagationSpec.extrapolate),
-        anderson=r.number("anderson", PropagationSpec.anderson, integer=True, lo=0, hi=8),
+        method=r.read("method", method_default),
+        max_iterations=r.read("max_iterations"),
+        tolerance=r.read("tolerance"),
+        normalize_weights=r.read("normalize_weights"),
+        direction_weights=r.read("direction_weights"),
+        extrapolate=r.read("extrapolate"),
+        anderson=r.read("anderson"),
     )
     if prop.method == "gauss-seidel" and vis.method == "parallel":
         r.fail("method", '"gauss-seidel" needs [visibility] method = "walk" (rows of one voxel); use "jacobi"')
@@ -319,15 +453,15 @@ def parse_config(raw: dict, source: Path) -> JobConfig:
         raise ConfigError(f"{source}: cameras: must be an array of tables [[cameras]]")
     cameras = []
     for n, table in enumerate(cams_raw):
-        r = _Reader(source, f"[[cameras]] #{n + 1}", table)
+        r = _Reader(source, "[[cameras]]", table, where=f"[[cameras]] #{n + 1}")
         cam = CameraSpec(
-            name=r.string("name", f"camera{n}"),
-            position=r.vector("position", required=True),
-            look_at=r.vector("look_at", required=True),
-            up=r.vector("up", (0.0, 1.0, 0.0)),
-            fov=r.number("fov", 40.0, lo=0.0, lo_open=True, hi=179.0),
-            width=r.number("width", 256, integer=True, lo=1, hi=16384),
-            height=r.number("height", 256, integer=True, lo=1, hi=16384),
+            name=r.read("name", f"camera{n}"),
+            position=r.read("position"),
+            look_at=r.read("look_at"),
+            up=r.read("up"),
+            fov=r.read("fov"),
+            width=r.read("width"),
+            height=r.read("height"),
         )
         fwd = [b - a for a, b in zip(cam.position, cam.look_at)]
         if math.hypot(*fwd) == 0.0:
@@ -341,7 +475,7 @@ def parse_config(raw: dict, source: Path) -> JobConfig:
         cameras.append(cam)
 
     r = _Reader(source, "[cluster]", raw.get("cluster", {}))
-    cluster = ClusterSpec(workers=r.number("workers", 0, integer=True, lo=0), scheduler=r.string("scheduler"))
+    cluster = ClusterSpec(workers=r.read("workers"), scheduler=r.read("scheduler"))
     r.done()
 
     return JobConfig(
