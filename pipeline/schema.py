@@ -12,15 +12,34 @@ from zarr.codecs import BloscCodec, BloscShuffle
 
 @dataclass(frozen=True)
 class ArraySpec:
+    """One stored array.  ``chunks`` (the chunking rule) and ``codec`` are
+    human-readable: ``pipeline.doctables`` prints them into docs/store-format.md."""
+
     name: str
     dtype: np.dtype
     dims: tuple[str, ...]
     units: str
     doc: str
+    chunks: str = ""
+    codec: str = ""
+
+
+_SMALL = "Blosc zstd 3, byte shuffle"
+_ROWS = "up to 262144 whole rows"
+_ZARR_DEFAULT = "zarr's default (Zstd level 0)"
+# chunking rule and codec of each array, as pipeline/stores.py creates it
+_LAYOUT = {
+    "visibility/hits": ("(chunk_voxels, W)", "Blosc zstd 5, byte shuffle"),
+    "visibility/lines": ("(1, chunk_entries)", "Blosc lz4 5, byte shuffle"),
+    "visibility/line_counts": ("(pairs_per_shard, 2)", _ZARR_DEFAULT),
+    "visibility/line_heads": ("(1, K, 2): one shard row", _ZARR_DEFAULT),
+    "visibility/back_weight": ("(1, chunk_voxels) walk, (1, N) parallel", "Blosc zstd 1, byte shuffle"),
+}
 
 
 def _spec(name, dtype, dims, units, doc):
-    return ArraySpec(name, np.dtype(dtype), dims, units, doc)
+    chunks, codec = _LAYOUT.get(name, (_ROWS, _SMALL))
+    return ArraySpec(name, np.dtype(dtype), dims, units, doc, chunks, codec)
 
 
 ARRAYS = {
