@@ -222,9 +222,8 @@ SETTINGS = """\
 [voxelization]
 # Voxels along the longest side of the scene bounds (559.2 mm here): h = 3.5 mm,
 # about 156k surface voxels.  The coarsest resolution at which every surface's
-# mean B is within issue 3's 3% of Mitsuba 3 (README, "Accuracy against
-# Mitsuba 3": at R = 20 worst 2.5% here, 2.7% at 144, 2.9% at 176, but 3.4% at
-# 128 and 5.4% at 64, where the blocks' shadows come out too wide).
+# mean B is within 3% of Mitsuba 3 (docs/accuracy.md); coarser, the blocks'
+# shadows come out too wide.
 resolution = 160
 
 [visibility]
@@ -241,8 +240,8 @@ radius = 30
 # direction pair, whatever the line length.  The paper's octree line walk
 # stays as the reference method: cornell_box_walk.toml.
 method = "parallel"
-# Direction pairs per dask task: 0 picks about 16 M entries (64 MB before
-# compression), about 40 tasks here: both workers busy, and an interruption
+# Direction pairs per dask task: 0 picks about 2**25 entries (128 MB of int32
+# before compression), 22 tasks here: both workers busy, and an interruption
 # loses at most one task per worker.
 pairs_per_shard = 0
 
@@ -263,7 +262,7 @@ tolerance = 1e-3
 WALK_SETTINGS = """\
 [voxelization]
 # The paper's method at a quick size: h = 11.7 mm, about 14k surface voxels
-# (README, "Accuracy against Mitsuba 3"; the default config uses 160).
+# (docs/accuracy.md; the default config uses 160).
 resolution = 48
 
 [visibility]
