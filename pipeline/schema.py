@@ -94,3 +94,24 @@ def back_weight_codec():
     once, by the buried test.
     """
     return BloscCodec(cname="zstd", clevel=1, shuffle=BloscShuffle.shuffle)
+
+VOXELS_IJK = ARRAYS["voxels/ijk"]
+VOXELS_POSITION = ARRAYS["voxels/position"]
+VOXELS_NORMAL = ARRAYS["voxels/normal"]
+VOXELS_NORMAL_INT = ARRAYS["voxels/normal_int"]
+VOXELS_CREASE = ARRAYS["voxels/crease"]
+VOXELS_MATERIAL = ARRAYS["voxels/material"]
+VOXELS_EMISSION_WEIGHT = ARRAYS["voxels/emission_weight"]
+MATERIALS_REFLECTANCE = ARRAYS["materials/reflectance"]
+MATERIALS_EXITANCE = ARRAYS["materials/exitance"]
+OCTREE_CHILDREN = ARRAYS["octree/children"]
+DIRECTIONS_OFFSET = ARRAYS["directions/offset"]
+DIRECTIONS_SOLID_ANGLE = ARRAYS["directions/solid_angle"]
+VISIBILITY_HITS = ARRAYS["visibility/hits"]
+VISIBILITY_PAIRS = ARRAYS["visibility/pairs"]
+VISIBILITY_LINES = ARRAYS["visibility/lines"]
+VISIBILITY_LINE_COUNTS = ARRAYS["visibility/line_counts"]
+VISIBILITY_LINE_HEADS = ARRAYS["visibility/line_heads"]
+VISIBILITY_BACK_WEIGHT = ARRAYS["visibility/back_weight"]
+VISIBILITY_BURIED = ARRAYS["visibility/buried"]
+RADIOSITY_B = ARRAYS["radiosity/B"]
