@@ -39,7 +39,7 @@ import click
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from tests import scenes  # noqa: E402
+from reference import scenes  # noqa: E402
 
 CASES = scenes.CASES
 LIMIT = 0.02

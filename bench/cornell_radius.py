@@ -38,7 +38,7 @@ REFERENCE = ROOT / "tests" / "data" / "cornell_reference.npz"
 
 
 def run_one(radius: float, out: Path) -> dict:
-    from pipeline import reference as R
+    import reference as R
 
     job = out / f"R{radius:g}"
     shutil.rmtree(job, ignore_errors=True)

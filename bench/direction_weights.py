@@ -20,7 +20,7 @@ import click
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from tests import scenes  # noqa: E402
+from reference import scenes  # noqa: E402
 from workers.sphere import discrete_sphere, voronoi_solid_angles  # noqa: E402
 
 AROUND = {"axis": (0, 0, 1), "diagonal": (1, 1, 1), "anywhere": None}

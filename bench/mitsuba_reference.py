@@ -28,7 +28,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from pipeline import reference as R  # noqa: E402
+import reference as R  # noqa: E402
 
 
 @click.command()

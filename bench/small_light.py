@@ -22,7 +22,7 @@ import click
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from tests.test_stability import received_and_exact, small_light_job  # noqa: E402
+from reference.scenes import received_and_exact, small_light_job  # noqa: E402
 
 
 @click.command()

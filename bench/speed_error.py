@@ -36,7 +36,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import pipeline  # noqa: E402
 from defaults import config_for  # noqa: E402
-from pipeline import reference as R  # noqa: E402
+import reference as R  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 DEFAULT_SETTINGS = ("32,8,walk 48,12,walk 64,20,walk 96,20,walk 64,20,parallel 128,30,parallel 160,20,parallel "

@@ -30,7 +30,7 @@ import math
 import numpy as np
 import pytest
 
-from tests import scenes
+from reference import scenes
 
 BUILDERS = scenes.CASES
 

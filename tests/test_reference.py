@@ -4,8 +4,8 @@
 random voxels of the default Cornell job (``configs/cornell_box/cornell_box.toml``),
 ``tests/data/cornell_walk_reference.npz`` at all 14,062 voxels of the paper's line walk
 at resolution 48 (``cornell_box_walk.toml``); each voxel's value is the mean over
-4 points of its surface inside its cube (``pipeline/reference.py``).
-Regenerate with ``python bench/mitsuba_reference.py JOBDIR --subset 20000
+4 points of its surface inside its cube (the ``reference`` package).
+Regenerate with ``python -m bench.mitsuba_reference JOBDIR --subset 20000
 --store tests/data/cornell_reference.npz`` on a job of the config (no subset and
 ``cornell_walk_reference.npz`` for the walk).  The end-to-end tests need no
 Mitsuba: they rerun the job and compare with the stored reference.  The
@@ -24,7 +24,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from pipeline import reference as R
+import reference as R
 
 ROOT = Path(__file__).resolve().parents[1]
 CONFIG = ROOT / "configs" / "cornell_box" / "cornell_box.toml"
@@ -186,7 +186,7 @@ def test_closest_point_on_triangles_matches_dense_sampling():
     rng = np.random.default_rng(3)
     tri = rng.normal(size=(5, 3, 3))
     p = rng.normal(size=(40, 3)) * 2
-    q, d2 = R._closest_on_triangles(p, tri[:, 0], tri[:, 1], tri[:, 2])
+    q, d2 = R.closest_on_triangles(p, tri[:, 0], tri[:, 1], tri[:, 2])
     # dense barycentric samples of each triangle: none is closer than q
     u, v = np.meshgrid(np.linspace(0, 1, 81), np.linspace(0, 1, 81))
     keep = u + v <= 1
@@ -248,7 +248,7 @@ def test_cornell_surface_rule():
 def test_import_without_mitsuba_gives_install_hint(monkeypatch):
     monkeypatch.setitem(sys.modules, "mitsuba", None)  # makes `import mitsuba` raise ImportError
     with pytest.raises(ImportError, match=r"pip install -e '\.\[reference\]'"):
-        R._mitsuba()
+        R.load_mitsuba()
 
 
 # ----------------------------------------------------------------------------

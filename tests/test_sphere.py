@@ -3,7 +3,8 @@
 import numpy as np
 import pytest
 
-from tests import naive, scenes
+from reference import scenes
+from tests import naive
 from workers.sphere import discrete_sphere, hemisphere_weight_sum, unit_directions, voronoi_solid_angles
 
 

@@ -12,6 +12,8 @@ import pipeline
 from pipeline.config import parse_config
 from pipeline.stages import voxelize_stage
 from pipeline.stores import JobDir, visibility_rows
+from reference.scenes import received_and_exact, small_light_job
+from reference.scenes import run_job as job
 from workers.silhouette import open_sides
 
 
@@ -27,23 +29,6 @@ def quad_mesh(path, corners):
     corners = np.asarray(corners, float)
     trimesh.Trimesh(corners, [[0, 1, 2], [0, 2, 3]], process=False).export(path)
     return str(path)
-
-
-def job(tmp_path, objects, materials, *, resolution=24, radius=8, name="job", visibility="walk", **propagation):
-    raw = {
-        "objects": objects,
-        "materials": materials,
-        "voxelization": {"resolution": resolution},
-        "visibility": {"radius": radius, "method": visibility, "shard_voxels": 4096, "chunk_voxels": 512},
-        "propagation": {"method": "gauss-seidel" if visibility == "walk" else "jacobi", "max_iterations": 400,
-                        "tolerance": 1e-4, **propagation},
-        "cluster": {"workers": 1},
-    }
-    config = parse_config(raw, tmp_path / f"{name}.toml")
-    result = pipeline.run(config, tmp_path / name, verbose=False)
-    g = zarr.open_group(str(result.job_dir / "store.zarr"), mode="r")
-    history = __import__("json").loads((result.job_dir / "state" / "checkpoint.json").read_text())["history"]
-    return result, g, history
 
 
 @pytest.fixture(scope="module")
@@ -134,24 +119,6 @@ def test_open_scene_sees_the_background(tmp_path):
     assert np.allclose(b, [1.0, 0.5, 0.0], rtol=1e-5)
 
 
-def small_light_job(tmp_path, receiver="floor", visibility="walk", size=(0.3, 0.2), resolution=16):
-    # a 0.3 x 0.2 light facing down (voxel 0.5: smaller than one voxel) 4 units above an
-    # 8 x 8 floor, or beside the 8 x 4 wall 3 units to its side (facing it, below its plane)
-    a, b = size[0] / 2, size[1] / 2
-    light = quad_mesh(tmp_path / "light.obj", [[-a, 4, -b], [a, 4, -b], [a, 4, b], [-a, 4, b]])
-    if receiver == "floor":
-        other = quad_mesh(tmp_path / "floor.obj", [[-4, 0, -4], [-4, 0, 4], [4, 0, 4], [4, 0, -4]])
-    else:
-        other = quad_mesh(tmp_path / "wall.obj", [[3, 0, -4], [3, 0, 4], [3, 4, 4], [3, 4, -4]])
-    mats = {"light": {"reflectance": [0.0, 0.0, 0.0], "exitance": [100.0, 100.0, 100.0]},
-            "floor": {"reflectance": [0.5, 0.5, 0.5]}}
-    _, g, _ = job(tmp_path, [{"mesh": light, "material": "light"}, {"mesh": other, "material": "floor"}], mats,
-                  resolution=resolution, radius=30, visibility=visibility)
-    names = g.attrs["material_names"]
-    mat = g["voxels/material"][...]
-    return g, mat == names.index("light"), mat == names.index("floor")
-
-
 def test_small_light_emits_its_power(tmp_path):
     g, light, _ = small_light_job(tmp_path)
     h = g.attrs["voxel_size"]
@@ -159,28 +126,6 @@ def test_small_light_emits_its_power(tmp_path):
     # its one voxel (0.25 of area) emits the 0.06 of the real light
     assert light.sum() == 1
     assert 100.0 * (weight[light] * h * h).sum() == pytest.approx(100.0 * 0.06, rel=1e-6)
-
-
-def received_and_exact(g, light, rec):
-    """Power a receiver of reflectance 0.5 gets from a light of exitance 100, and E A cos cos / (pi r^2) summed.
-
-    The exact sum takes each of the light's voxels as a small emitter of its
-    own emitted area (emission weight times h^2) at its centre, over the
-    receiver's voxel centres: those are where the method puts both ends (a
-    light at 4.0 whose voxel centre is 4.25 would be 12% off the floor for that
-    alone), so what it checks is the power and its cos(theta') falloff.
-    """
-    h = g.attrs["voxel_size"]
-    b = g["radiosity/B"][...].astype(np.float64)
-    pos = g["voxels/position"][...].astype(np.float64)
-    normal = g["voxels/normal"][...].astype(np.float64)
-    area = g["voxels/emission_weight"][...][light] * h * h
-    d = pos[rec][:, None, :] - pos[light][None, :, :]  # (receivers, light voxels, 3)
-    r2 = (d * d).sum(axis=2)
-    cos_rec = np.clip(-(d * normal[rec][:, None, :]).sum(axis=2), 0, None) / np.sqrt(r2)
-    cos_light = np.clip((d * normal[light][None, :, :]).sum(axis=2), 0, None) / np.sqrt(r2)
-    exact = (100.0 * area * cos_rec * cos_light / (np.pi * r2)).sum() * h * h
-    return (b[rec, 0] / 0.5).sum() * h * h, exact
 
 
 @pytest.mark.parametrize("visibility", ["walk", "parallel"])

@@ -1,4 +1,4 @@
-"""Analytic scenes for the discrete radiosity pipeline (issue 3): meshes, configs, closed forms.
+"""Scenes with known answers for the discrete radiosity pipeline: meshes, configs, closed forms.
 
 Every case writes its meshes (one PLY file per object, so each object gets its
 own config material) into a directory, runs through the real pipeline
@@ -24,12 +24,19 @@ boundary voxels of a part stand for less area than the others: a unit square
 voxelized at n voxels across has (n+1)^2 voxels, and its edge voxels (centres
 on the edge, by the grid's half-voxel shift) stand for half a voxel.
 
-The bench (``bench/analytic.py``) and the tests (``tests/test_analytic.py``)
-share these builders.
+* **Small lights** (:func:`small_light_job`).  A light smaller than a voxel
+  above a floor or beside a wall: the power the receiver gets against
+  E A cos cos / (pi r^2) summed over the voxel centres
+  (:func:`received_and_exact`).
+
+The benches (``bench.analytic``, ``bench.direction_weights``,
+``bench.small_light``) and the tests (``tests/test_analytic.py``,
+``tests/test_sphere.py``, ``tests/test_stability.py``) share these builders.
 """
 
 from __future__ import annotations
 
+import json
 import math
 import time
 from dataclasses import dataclass, field
@@ -41,6 +48,7 @@ import trimesh
 import zarr
 
 import pipeline
+from pipeline import schema
 from pipeline.config import parse_config
 from pipeline.stores import visibility_rows
 
@@ -303,10 +311,10 @@ def _store_arrays(job):
         "g": g,
         "names": list(g.attrs["material_names"]),
         "h": float(g.attrs["voxel_size"]),
-        "pos": g["voxels/position"][...].astype(np.float64),
-        "normal": g["voxels/normal"][...].astype(np.float64),
-        "material": g["voxels/material"][...],
-        "b": g["radiosity/B"][...].astype(np.float64),
+        "pos": g[schema.VOXELS_POSITION.name][...].astype(np.float64),
+        "normal": g[schema.VOXELS_NORMAL.name][...].astype(np.float64),
+        "material": g[schema.VOXELS_MATERIAL.name][...],
+        "b": g[schema.RADIOSITY_B.name][...].astype(np.float64),
     }
 
 
@@ -467,12 +475,12 @@ def repropagate(job, emit, rho, tolerance=1e-9, weights="voronoi"):
     import scipy.sparse as sp
 
     g = zarr.open_group(str(Path(job) / "store.zarr"), mode="r")
-    nq = g["voxels/normal_int"][...].astype(np.float64)
+    nq = g[schema.VOXELS_NORMAL_INT.name][...].astype(np.float64)
     from workers.sphere import direction_solid_angles
 
-    offsets_int = g["directions/offset"][...]
+    offsets_int = g[schema.DIRECTIONS_OFFSET.name][...]
     offsets = offsets_int.astype(np.float64)
-    solid = direction_solid_angles(offsets_int, g["directions/solid_angle"][...], weights)
+    solid = direction_solid_angles(offsets_int, g[schema.DIRECTIONS_SOLID_ANGLE.name][...], weights)
     hits = visibility_rows(g)
     n = len(nq)
     u = offsets / np.linalg.norm(offsets, axis=1)[:, None]
@@ -597,20 +605,13 @@ class Result:
 
 
 def emission_factors(job):
-    """Per material: the factor the pipeline multiplies E by, mean over its voxels, as {name: float}.
-
-    Reads whichever the store holds: per-voxel ``voxels/emission_weight`` or
-    per-material ``materials/power_scale``; 1 for neither.
-    """
+    """Per material: the mean over its voxels of the factor the pipeline multiplies E by
+    (``voxels/emission_weight``), as {name: float}; 1 for a material without voxels."""
     g = zarr.open_group(str(Path(job) / "store.zarr"), mode="r")
     names = list(g.attrs["material_names"])
-    material = g["voxels/material"][...]
-    if "voxels/emission_weight" in g:
-        w = g["voxels/emission_weight"][...].astype(np.float64)
-        return {n: float(w[material == m].mean()) if (material == m).any() else 1.0 for m, n in enumerate(names)}
-    if "materials/power_scale" in g:
-        return dict(zip(names, g["materials/power_scale"][...].astype(np.float64).tolist()))
-    return {n: 1.0 for n in names}
+    material = g[schema.VOXELS_MATERIAL.name][...]
+    w = g[schema.VOXELS_EMISSION_WEIGHT.name][...].astype(np.float64)
+    return {n: float(w[material == m].mean()) if (material == m).any() else 1.0 for m, n in enumerate(names)}
 
 
 def run_case(case: Case, resolution, radius, out: Path, *, workers=2, method="walk", weights="voronoi") -> Result:
@@ -628,7 +629,7 @@ def run_case(case: Case, resolution, radius, out: Path, *, workers=2, method="wa
     return Result(case.name, int(resolution), float(radius), result.voxels, result.directions, seconds, measured, dict(case.exact), extra)
 
 
-# The analytic cases by name, shared by tests/test_analytic.py and bench/analytic.py.
+# The analytic cases by name, shared by tests/test_analytic.py and bench.analytic.
 CASES = {
     "squares1": lambda d: parallel_squares(d, distance=1.0),
     "squares1f": lambda d: parallel_squares(d, distance=1.0, edges="faces"),
@@ -639,3 +640,83 @@ CASES = {
     "discsfan": lambda d: coaxial_discs(d, style="fan"),
     "sphere": lambda d: sphere_bands(d, subdivisions=4, transport_only=True),
 }
+
+
+# ----------------------------------------------------------------------------
+# small lights
+
+
+def run_job(directory, objects, materials, *, resolution=24, radius=8, name="job", visibility="walk", **propagation):
+    """A small job through :func:`pipeline.run` in ``directory / name``, with the tests' settings.
+
+    objects : ``[{"mesh": path, "material": name}]``; materials : ``[materials.NAME]`` tables.
+    visibility : "walk" (with Gauss-Seidel sweeps) or "parallel" (with Jacobi sweeps).
+    propagation : more ``[propagation]`` settings (tolerance 1e-4, at most 400 sweeps unless given).
+
+    Returns the :class:`pipeline.JobResult`, the job's store (zarr group, read-only)
+    and the propagation's history (one dict per sweep, from its checkpoint).
+    """
+    directory = Path(directory)
+    raw = {
+        "objects": objects,
+        "materials": materials,
+        "voxelization": {"resolution": resolution},
+        "visibility": {"radius": radius, "method": visibility, "shard_voxels": 4096, "chunk_voxels": 512},
+        "propagation": {"method": "gauss-seidel" if visibility == "walk" else "jacobi", "max_iterations": 400,
+                        "tolerance": 1e-4, **propagation},
+        "cluster": {"workers": 1},
+    }
+    config = parse_config(raw, directory / f"{name}.toml")
+    result = pipeline.run(config, directory / name, verbose=False)
+    g = zarr.open_group(str(result.job_dir / "store.zarr"), mode="r")
+    history = json.loads((result.job_dir / "state" / "checkpoint.json").read_text())["history"]
+    return result, g, history
+
+
+def small_light_job(directory, receiver="floor", visibility="walk", size=(0.3, 0.2), resolution=16):
+    """A light of exitance 100 facing down 4 units above an 8 x 8 floor, or beside an 8 x 4 wall.
+
+    The light is ``size`` (0.3 x 0.2 by default: smaller than one voxel of
+    0.5 at resolution 16), centred at height 4; the wall stands 3 units to
+    its side (facing it, below its plane).  The receiver has reflectance 0.5.
+    Returns the job's store (zarr group) and the ``(N,) bool`` masks of the
+    light's and the receiver's voxels.
+    """
+    directory = Path(directory)
+    a, b = size[0] / 2, size[1] / 2
+    light = quad(directory / "light.obj", [[-a, 4, -b], [a, 4, -b], [a, 4, b], [-a, 4, b]])
+    if receiver == "floor":
+        other = quad(directory / "floor.obj", [[-4, 0, -4], [-4, 0, 4], [4, 0, 4], [4, 0, -4]])
+    else:
+        other = quad(directory / "wall.obj", [[3, 0, -4], [3, 0, 4], [3, 4, 4], [3, 4, -4]])
+    mats = {"light": {"reflectance": [0.0, 0.0, 0.0], "exitance": [100.0, 100.0, 100.0]},
+            "floor": {"reflectance": [0.5, 0.5, 0.5]}}
+    _, g, _ = run_job(directory, [{"mesh": str(light), "material": "light"}, {"mesh": str(other), "material": "floor"}],
+                      mats, resolution=resolution, radius=30, visibility=visibility)
+    names = g.attrs["material_names"]
+    mat = g[schema.VOXELS_MATERIAL.name][...]
+    return g, mat == names.index("light"), mat == names.index("floor")
+
+
+def received_and_exact(g, light, rec):
+    """Power a receiver of reflectance 0.5 gets from a light of exitance 100, and E A cos cos / (pi r^2) summed.
+
+    ``g`` is the job's store, ``light`` and ``rec`` the ``(N,) bool`` masks of
+    :func:`small_light_job`.  The exact sum takes each of the light's voxels
+    as a small emitter of its own emitted area (emission weight times h^2) at
+    its centre, over the receiver's voxel centres: those are where the method
+    puts both ends (a light at 4.0 whose voxel centre is 4.25 would be 12%
+    off the floor for that alone), so what it checks is the power and its
+    cos(theta') falloff.  Returns ``(received, exact)`` in W.
+    """
+    h = g.attrs["voxel_size"]
+    b = g[schema.RADIOSITY_B.name][...].astype(np.float64)
+    pos = g[schema.VOXELS_POSITION.name][...].astype(np.float64)
+    normal = g[schema.VOXELS_NORMAL.name][...].astype(np.float64)
+    area = g[schema.VOXELS_EMISSION_WEIGHT.name][...][light] * h * h
+    d = pos[rec][:, None, :] - pos[light][None, :, :]  # (receivers, light voxels, 3)
+    r2 = (d * d).sum(axis=2)
+    cos_rec = np.clip(-(d * normal[rec][:, None, :]).sum(axis=2), 0, None) / np.sqrt(r2)
+    cos_light = np.clip((d * normal[light][None, :, :]).sum(axis=2), 0, None) / np.sqrt(r2)
+    exact = (100.0 * area * cos_rec * cos_light / (np.pi * r2)).sum() * h * h
+    return (b[rec, 0] / 0.5).sum() * h * h, exact
