@@ -19,8 +19,9 @@ C++, on all cores.  Why not the alternatives:
   the GIL: one core.
 * cosine-sampling H(p) about n with radiance from the path integrator finds
   the light only by hitting it (no next-event estimation at p): the Cornell
-  light covers a fraction f ~ 1.5% of the cosine-weighted hemisphere of the
-  floor, so the direct part alone has a per-sample relative standard
+  light (130 x 105 mm, 549 mm above the floor) covers a fraction
+  f ~ A / (pi d^2) ~ 1.4% of the cosine-weighted hemisphere of the floor's
+  centre, so the direct part alone has a per-sample relative standard
   deviation of sqrt((1 - f) / f) ~ 8.  Measuring L_o at the surface point
   lets Mitsuba do next-event estimation at p.
 * ``irradiancemeter`` measures one whole shape per sensor: a patch shape per

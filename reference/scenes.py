@@ -705,8 +705,8 @@ def received_and_exact(g, light, rec):
     :func:`small_light_job`.  The exact sum takes each of the light's voxels
     as a small emitter of its own emitted area (emission weight times h^2) at
     its centre, over the receiver's voxel centres: those are where the method
-    puts both ends (a light at 4.0 whose voxel centre is 4.25 would be 12%
-    off the floor for that alone), so what it checks is the power and its
+    puts both ends (a light at 4.0 whose voxel centre is 4.25 would be
+    (4.25 / 4)^2 - 1 = 13% off the floor for that alone), so what it checks is the power and its
     cos(theta') falloff.  Returns ``(received, exact)`` in W.
     """
     h = g.attrs["voxel_size"]

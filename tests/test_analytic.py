@@ -1,6 +1,6 @@
 """Analytic cases through the whole pipeline: form factors and a sphere interior (issue 3).
 
-The scenes, the closed forms and the measurements are in ``tests/scenes.py``;
+The scenes, the closed forms and the measurements are in ``reference/scenes.py``;
 ``bench/analytic.py`` sweeps resolution and R over the same cases and prints
 the convergence tables the bounds below come from.  Each bound states the
 error measured at its setting (2-core VM, the code of the bench run), with a
