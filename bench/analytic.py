@@ -1,6 +1,6 @@
-"""Discretization error against closed forms: resolution and R (issue 3, analytic cases).
+"""Discretization error against closed forms: resolution and R.
 
-Each case of ``tests/scenes.py`` (form factors between squares and discs, the
+Each case of ``reference/scenes.py`` (form factors between squares and discs, the
 interior of a sphere with non-uniform emission) runs through the real
 pipeline at every (resolution, R) of the sweep, and its measured value is
 compared with the exact one.  Prints, per case, one row per setting:
@@ -12,8 +12,9 @@ and a final line "within 2% from resolution X, R Y": the cheapest setting
 (N * |Sigma_R|) from which on every setting of the sweep with at least that
 resolution and at least that R is within 2%.
 
-    python bench/analytic.py [--out bench/out/analytic] [--resolutions "16 24 32 48 64"] [--radii "6 10 16 24"]
+    python -m bench.analytic [--out bench/out/analytic] [--resolutions "16 24 32 48 64"] [--radii "6 10 16 24"]
                              [--cases squares1,squares1f,squares05,squares2,perpendicular,discs,discsfan,sphere]
+                             [--write-docs]
 
 Form factors: a black emitter (E = 1, rho = 0) and a grey receiver (rho = 0.5)
 under a black open sky, F = area mean of B over the receiver / (rho E).
@@ -30,16 +31,15 @@ squares at distance 2 (bounds 1 x 1 x 2) and resolution for the others.
 import json
 import os
 import platform
-import sys
 import time
 from pathlib import Path
 
 import click
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
+from bench.report import Transcript, command_line, fenced, write_docs
+from reference import scenes
 
-from tests import scenes  # noqa: E402
+ROOT = Path(__file__).resolve().parents[1]
 
 CASES = scenes.CASES
 LIMIT = 0.02
@@ -54,8 +54,9 @@ def code_digest():
 
     h = hashlib.sha256()
     for pkg in (pipeline, workers):
-        for f in sorted(Path(pkg.__file__).parent.glob("*.py")):
-            h.update(f.name.encode() + f.read_bytes())
+        folder = Path(pkg.__file__).parent
+        for f in sorted(folder.rglob("*.py")):
+            h.update(f.relative_to(folder).as_posix().encode() + f.read_bytes())
     return h.hexdigest()[:12], str(Path(pipeline.__file__).parent.parent)
 
 
@@ -75,6 +76,58 @@ def fmt_values(d):
     return " ".join(f"{k} {v:.5f}" for k, v in d.items()) if len(d) > 1 else f"{next(iter(d.values())):.5f}"
 
 
+def row_notes(case, r, radius) -> list[str]:
+    """What a row adds to its error: the h -> 0 limit, voxel means, background lines, emission factors."""
+    notes = []
+    if case.limit_at is not None:
+        notes.append(f"h->0 limit at this R {100 * (case.limit_at(radius) / r.exact['F'] - 1):+.2f}%")
+    if "F voxel mean" in r.extra:
+        notes.append(f"voxel mean {r.extra['F voxel mean']:.5f}")
+    if "pointwise rms" in r.extra:
+        notes.append(f"pointwise rms {100 * r.extra['pointwise rms']:.2f}% max {100 * r.extra['pointwise max']:.1f}%")
+        notes.append(f"background lines {r.extra['background hits']}")
+    if "transport only error" in r.extra:
+        notes.append(f"transport only (emission weights 1) {100 * r.extra['transport only error']:.2f}%")
+    factors = {k: v for k, v in r.extra["emission factor"].items() if case.materials[k]["exitance"][0] > 0}
+    notes.append("emission factor " + " ".join(f"{v:.3f}" for v in factors.values()))
+    return notes
+
+
+def sweep_case(key, resolutions, radii, out, workers, method, say):
+    """Run one case over the sweep, printing a row per setting; its summary."""
+    case = CASES[key](out / key / "meshes")
+    say(f"\n== {case.name}   exact {fmt_values(case.exact)}" + "".join(f"; {k} {v:.6g}" for k, v in case.notes.items()))
+    say(f"{'res':>4} {'across':>6} {'R':>4} {'N':>7} {'|S_R|':>6} {'s':>6}  {'measured':>10} {'exact':>10} {'rel err':>8}  notes")
+    rows = []
+    for res in resolutions:
+        for radius in radii:
+            r = scenes.run_case(case, res, radius, out / key / f"res{res}-R{radius:g}-{method}", workers=workers,
+                                method=method)
+            rows.append(r)
+            worst = max(r.errors, key=r.errors.get)
+            label = "" if len(r.exact) == 1 else f" ({worst})"
+            say(f"{res:4d} {case.feature / r.extra['h']:6.1f} {radius:4g} {r.voxels:7d} {r.directions:6d} {r.seconds:6.1f}  "
+                f"{r.measured[worst]:10.5f} {r.exact[worst]:10.5f} {100 * r.error:7.2f}%{label}  "
+                f"{'; '.join(row_notes(case, r, radius))}")
+    hit = within(rows)
+    if hit is None:
+        best = min(rows, key=lambda q: q.error)
+        line = f"not within 2% at any setting of the sweep (best {100 * best.error:.2f}% at resolution {best.resolution}, R {best.radius:g})"
+    else:
+        line = f"within 2% from resolution {hit.resolution}, R {hit.radius:g}"
+    say(f"{case.name}: {line}")
+    return {
+        "name": case.name,
+        "exact": case.exact,
+        "within_2pct": line,
+        "rows": [
+            {"resolution": r.resolution, "radius": r.radius, "voxels": r.voxels, "directions": r.directions,
+             "seconds": r.seconds, "measured": r.measured, "error": r.error, "extra": r.extra}
+            for r in rows
+        ],
+    }
+
+
 @click.command()
 @click.option("--out", default=str(ROOT / "bench" / "out" / "analytic"), type=click.Path(file_okay=False))
 @click.option("--resolutions", default="16 24 32 48 64", help="[voxelization] resolution values")
@@ -82,65 +135,26 @@ def fmt_values(d):
 @click.option("--cases", default=",".join(CASES), help="comma-separated: " + ", ".join(CASES))
 @click.option("--workers", default=2, help="LocalCluster workers")
 @click.option("--method", default="walk", type=click.Choice(["walk", "parallel"]), help="[visibility] method")
-def main(out, resolutions, radii, cases, workers, method):
+@click.option("--write-docs", "write_docs_too", is_flag=True, help="also write the tables into docs/benchmarks.md (bench.report)")
+def main(out, resolutions, radii, cases, workers, method, write_docs_too):
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     resolutions = [int(x) for x in resolutions.split()]
     radii = [float(x) for x in radii.split()]
     digest, where = code_digest()
-    print(f"machine: {platform.machine()}, {len(os.sched_getaffinity(0))} cores; {workers} workers; code {digest} ({where})", flush=True)
+    say = Transcript()
+    say(f"machine: {platform.machine()}, {len(os.sched_getaffinity(0))} cores; {workers} workers; code {digest} ({where})")
     summary = {}
     t_all = time.perf_counter()
     for key in cases.split(","):
-        case = CASES[key](out / key / "meshes")
-        print(f"\n== {case.name}   exact {fmt_values(case.exact)}" + "".join(f"; {k} {v:.6g}" for k, v in case.notes.items()), flush=True)
-        print(f"{'res':>4} {'across':>6} {'R':>4} {'N':>7} {'|S_R|':>6} {'s':>6}  {'measured':>10} {'exact':>10} {'rel err':>8}  notes")
-        rows = []
-        for res in resolutions:
-            for radius in radii:
-                r = scenes.run_case(case, res, radius, out / key / f"res{res}-R{radius:g}-{method}", workers=workers,
-                                    method=method)
-                rows.append(r)
-                worst = max(r.errors, key=r.errors.get)
-                label = "" if len(r.exact) == 1 else f" ({worst})"
-                notes = []
-                if case.limit_at is not None:
-                    notes.append(f"h->0 limit at this R {100 * (case.limit_at(radius) / r.exact['F'] - 1):+.2f}%")
-                if "F voxel mean" in r.extra:
-                    notes.append(f"voxel mean {r.extra['F voxel mean']:.5f}")
-                if "pointwise rms" in r.extra:
-                    notes.append(f"pointwise rms {100 * r.extra['pointwise rms']:.2f}% max {100 * r.extra['pointwise max']:.1f}%")
-                    notes.append(f"background lines {r.extra['background hits']}")
-                if "transport only error" in r.extra:
-                    notes.append(f"transport only (emission weights 1) {100 * r.extra['transport only error']:.2f}%")
-                factors = {k: v for k, v in r.extra["emission factor"].items() if case.materials[k]["exitance"][0] > 0}
-                notes.append("emission factor " + " ".join(f"{v:.3f}" for v in factors.values()))
-                print(
-                    f"{res:4d} {case.feature / r.extra['h']:6.1f} {radius:4g} {r.voxels:7d} {r.directions:6d} {r.seconds:6.1f}  "
-                    f"{r.measured[worst]:10.5f} {r.exact[worst]:10.5f} {100 * r.error:7.2f}%{label}  {'; '.join(notes)}",
-                    flush=True,
-                )
-        hit = within(rows)
-        if hit is None:
-            best = min(rows, key=lambda q: q.error)
-            line = f"not within 2% at any setting of the sweep (best {100 * best.error:.2f}% at resolution {best.resolution}, R {best.radius:g})"
-        else:
-            line = f"within 2% from resolution {hit.resolution}, R {hit.radius:g}"
-        print(f"{case.name}: {line}", flush=True)
-        summary[key] = {
-            "name": case.name,
-            "exact": case.exact,
-            "within_2pct": line,
-            "rows": [
-                {"resolution": r.resolution, "radius": r.radius, "voxels": r.voxels, "directions": r.directions,
-                 "seconds": r.seconds, "measured": r.measured, "error": r.error, "extra": r.extra}
-                for r in rows
-            ],
-        }
+        summary[key] = sweep_case(key, resolutions, radii, out, workers, method, say)
         (out / "analytic.json").write_text(json.dumps(summary, indent=1, default=float))
-    print(f"\nsummary ({time.perf_counter() - t_all:.0f} s in all)")
-    for key, s in summary.items():
-        print(f"  {s['name']}: {s['within_2pct']}")
+    say(f"\nsummary ({time.perf_counter() - t_all:.0f} s in all)")
+    for s in summary.values():
+        say(f"  {s['name']}: {s['within_2pct']}")
+    if write_docs_too:
+        write_docs("analytic", f"{method} visibility, {workers} workers.\n\n" + fenced(say.text()), command_line(),
+                   title="Discretization error against closed forms")
 
 
 if __name__ == "__main__":

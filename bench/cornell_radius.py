@@ -1,6 +1,6 @@
 """Error against time over R at the default Cornell resolution, against the stored Mitsuba reference.
 
-    python bench/cornell_radius.py [--radii 20,24,28,30] [--out bench/out/cornell_radius]
+    python -m bench.cornell_radius [--radii 20,24,28,30] [--out bench/out/cornell_radius] [--write-docs]
 
 For each R, the default config (``configs/cornell_box/cornell_box.toml``)
 with only ``[visibility] radius`` changed runs as its own ``radiosity run``
@@ -12,7 +12,8 @@ needed).  Prints one row per R: N, |Sigma_R|, the stage times from the job's
 largest process of the job (``wait4``'s rusage: the driver or a dask
 worker it reaped, not their sum), the store's bytes on disk, the worst
 surface mean and the per-voxel relative RMSE (all, flat faces, edge and
-corner voxels, with their sum ratio).  Writes the same as ``results.md``.
+corner voxels, with their sum ratio).  Writes the same as ``results.md``
+(and, with ``--write-docs``, into ``docs/benchmarks.md``).
 """
 
 from __future__ import annotations
@@ -28,9 +29,8 @@ from pathlib import Path
 
 import click
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-
-from scale import config_copy  # noqa: E402  (the same config writer as the scale bench)
+from bench.report import command_line, write_docs
+from bench.scale_config import config_copy
 
 ROOT = Path(__file__).resolve().parents[1]
 CONFIG = ROOT / "configs" / "cornell_box" / "cornell_box.toml"
@@ -38,7 +38,7 @@ REFERENCE = ROOT / "tests" / "data" / "cornell_reference.npz"
 
 
 def run_one(radius: float, out: Path) -> dict:
-    from pipeline import reference as R
+    from reference import compare, load_reference
 
     job = out / f"R{radius:g}"
     shutil.rmtree(job, ignore_errors=True)
@@ -58,7 +58,7 @@ def run_one(radius: float, out: Path) -> dict:
     peak_kib = usage.ru_maxrss
     timings = json.loads((job / "timings.json").read_text())
     history = json.loads((job / "state" / "checkpoint.json").read_text())["history"]
-    report = R.compare(job, R.load_reference(REFERENCE))
+    report = compare(job, load_reference(REFERENCE))
     import zarr
 
     g = zarr.open_group(str(job / "store.zarr"), mode="r")
@@ -75,7 +75,8 @@ def run_one(radius: float, out: Path) -> dict:
 @click.command()
 @click.option("--radii", default="20,24,28,30", show_default=True, help="values of [visibility] radius")
 @click.option("--out", default=str(ROOT / "bench" / "out" / "cornell_radius"), type=click.Path(file_okay=False))
-def main(radii, out):
+@click.option("--write-docs", "write_docs_too", is_flag=True, help="also write the table into docs/benchmarks.md (bench.report)")
+def main(radii, out, write_docs_too):
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     values = [float(r) for r in radii.split(",") if r]
@@ -101,6 +102,9 @@ def main(radii, out):
     click.echo(text)
     (out / "results.md").write_text(text)
     (out / "results.json").write_text(json.dumps({"machine": machine, "rows": rows}, indent=1))
+    if write_docs_too:
+        body = f"Default Cornell config with only R changed; reference {REFERENCE.name}.\n\n" + "\n".join(lines[2:])
+        write_docs("cornell_radius", body, command_line(), title="Error against time over R (Cornell box)")
 
 
 if __name__ == "__main__":

@@ -10,7 +10,7 @@ folded into the first 4096 voxels, so that all its reads of B hit the L1
 cache: what is left is the loop itself.  Rounds alternate the two precisions
 so that the machine's drift falls on both::
 
-    python bench/gather.py JOBDIR [--chunks 60] [--rounds 2]
+    python -m bench.gather JOBDIR [--chunks 60] [--rounds 2] [--write-docs]
 
 Prints nanoseconds per entry of each part and their sum, and the sweep time
 it predicts on this machine's cores (entries x sum / cores).
@@ -24,6 +24,7 @@ import types
 import click
 import numpy as np
 
+from bench.report import Transcript, command_line, fenced, write_docs
 from pipeline import stages
 from pipeline.config import load_config
 from pipeline.stores import JobDir
@@ -31,11 +32,37 @@ from workers import jit
 from workers.propagate import direction_weights, gather_chunk, pair_weights
 
 
+def time_parts(pick, rounds, *, folder, local, codec, out, gather, b64, b32):
+    """Seconds of each part over ``rounds`` rounds of the sampled chunks, and the entries of one round."""
+    t = dict.fromkeys(["read", "decode", "gather float64", "gather float32", "gather, hits in L1"], 0.0)
+    entries = sum(n_k for _, _, n_k in pick)
+    for r in range(rounds):
+        for s, k, n_k in pick:
+            t0 = time.perf_counter()
+            raw = stages._read_into_reused(folder / str(s) / str(k), local)
+            t1 = time.perf_counter()
+            codec.decode(raw, out=out)
+            t2 = time.perf_counter()
+            t["read"] += t1 - t0
+            t["decode"] += t2 - t1
+            order = ("gather float64", "gather float32") if r % 2 == 0 else ("gather float32", "gather float64")
+            for name in order:
+                t0 = time.perf_counter()
+                gather(out, s, k, n_k, b64 if name.endswith("64") else b32)
+                t[name] += time.perf_counter() - t0
+            folded = np.where(out[:n_k] >= 0, out[:n_k] & 4095, out[:n_k]).astype(np.int32)
+            t0 = time.perf_counter()
+            gather(folded, s, k, n_k, b64)
+            t["gather, hits in L1"] += time.perf_counter() - t0
+    return t, entries
+
+
 @click.command()
 @click.argument("job_dir", type=click.Path(exists=True, file_okay=False))
 @click.option("--chunks", default=60, show_default=True, help="chunks sampled, spread over the store")
 @click.option("--rounds", default=2, show_default=True, help="rounds of the float64 / float32 gathers")
-def main(job_dir, chunks, rounds):
+@click.option("--write-docs", "write_docs_too", is_flag=True, help="also write the table into docs/benchmarks.md (bench.report)")
+def main(job_dir, chunks, rounds, write_docs_too):
     jit.set_threads(1)
     job = JobDir(job_dir)
     config = load_config(job.config_path)
@@ -56,8 +83,9 @@ def main(job_dir, chunks, rounds):
     folder = job.store_path / "visibility" / "lines" / "c"
     print(f"machine: {platform.processor() or platform.machine()}, {len(os.sched_getaffinity(0))} cores, "
           f"python {platform.python_version()}")
-    print(f"job {job_dir}: N = {vox.n:,}, {total_entries:,} entries in {len(work)} chunks of {chunk:,}; "
-          f"sampled {len(pick)} chunks, one thread")
+    about = (f"Job `{job_dir}`: N = {vox.n:,}, {total_entries:,} entries in {len(work)} chunks of {chunk:,}; "
+             f"sampled {len(pick)} chunks, one thread, {rounds} round(s).")
+    print(about)
 
     nq = vox.nq.astype(np.int16)
     ijk = np.ascontiguousarray(vox.ijk)
@@ -81,35 +109,21 @@ def main(job_dir, chunks, rounds):
     for b in (b64, b32):
         gather(out, s, k, min(n_k, 1000), b)
 
-    t = dict.fromkeys(["read", "decode", "gather float64", "gather float32", "gather, hits in L1"], 0.0)
-    entries = sum(n_k for _, _, n_k in pick)
-    for r in range(rounds):
-        for s, k, n_k in pick:
-            t0 = time.perf_counter()
-            raw = stages._read_into_reused(folder / str(s) / str(k), local)
-            t1 = time.perf_counter()
-            codec.decode(raw, out=out)
-            t2 = time.perf_counter()
-            t["read"] += t1 - t0
-            t["decode"] += t2 - t1
-            order = ("gather float64", "gather float32") if r % 2 == 0 else ("gather float32", "gather float64")
-            for name in order:
-                t0 = time.perf_counter()
-                gather(out, s, k, n_k, b64 if name.endswith("64") else b32)
-                t[name] += time.perf_counter() - t0
-            folded = np.where(out[:n_k] >= 0, out[:n_k] & 4095, out[:n_k]).astype(np.int32)
-            t0 = time.perf_counter()
-            gather(folded, s, k, n_k, b64)
-            t["gather, hits in L1"] += time.perf_counter() - t0
+    t, entries = time_parts(pick, rounds, folder=folder, local=local, codec=codec, out=out, gather=gather,
+                            b64=b64, b32=b32)
     ns = {name: v / (rounds * entries) * 1e9 for name, v in t.items()}
     cores = len(os.sched_getaffinity(0))
-    print(f"{'part':<22} {'ns / entry':>10}")
+    say = Transcript()
+    say(f"{'part':<22} {'ns / entry':>10}")
     for name, v in ns.items():
-        print(f"{name:<22} {v:10.2f}")
+        say(f"{name:<22} {v:10.2f}")
     for prec in ("float64", "float32"):
         per = ns["read"] + ns["decode"] + ns[f"gather {prec}"]
-        print(f"sum with B {prec}: {per:.2f} ns / entry; a sweep over {cores} cores: about "
-              f"{per * total_entries / cores / 1e9:.1f} s")
+        say(f"sum with B {prec}: {per:.2f} ns / entry; a sweep over {cores} cores: about "
+            f"{per * total_entries / cores / 1e9:.1f} s")
+    if write_docs_too:
+        write_docs("gather", f"{about}\n\n" + fenced(say.text()), command_line(),
+                   title="Where a parallel-lines sweep spends its time")
 
 
 if __name__ == "__main__":

@@ -1,18 +1,15 @@
 """Where a parallel-lines visibility task spends its time, part by part, on one thread.
 
 Takes a finished parallel-lines job (its inputs: voxels, octree, directions)
-and runs the kernels of ``pipeline.stages.lines_task`` on shards of the
-store's pairs per shard (or ``--pairs``: 17 for the figures before 12-18's
-second change, whose shards had 17 at the paper's scale), three for each
-dominant axis (at 10%, 50% and 90% of that axis's pairs), without writing
-anything: ``trace_pairs`` (linking and resolving) and ``voxel_major`` (rows
-and back-hit weights).  The first shard only warms the kernels up.  To
-compare two versions of the code, run each version's own copy of this
-script with ``PYTHONPATH`` set to its ``git worktree``, in turns (before
-12-18 it timed a fourth kernel, ``back_weight_lines``, and until 6b69bcb a
-``pair_counts`` pass ahead of the trace)::
+and runs the kernels of a parallel-lines visibility task on shards of the
+store's pairs per shard (or ``--pairs``), three for each dominant axis (at
+10%, 50% and 90% of that axis's pairs), without writing anything:
+``trace_pairs`` (linking and resolving) and ``voxel_major`` (rows and
+back-hit weights).  The first shard only warms the kernels up.  To compare
+two versions of the code, run each version's own copy of this bench with
+``PYTHONPATH`` set to its ``git worktree``, in turns::
 
-    python bench/trace.py JOBDIR [--threads 1] [--rounds 1] [--pairs 0]
+    python -m bench.trace JOBDIR [--threads 1] [--rounds 1] [--pairs 0] [--write-docs]
 
 Prints seconds and nanoseconds per entry (times threads: CPU) of each part.
 """
@@ -25,6 +22,7 @@ import click
 import numpy as np
 import zarr
 
+from bench.report import Transcript, command_line, fenced, write_docs
 from pipeline import stages
 from workers import jit, parallel_lines as pl
 
@@ -35,7 +33,8 @@ from workers import jit, parallel_lines as pl
 @click.option("--rounds", default=1, show_default=True, help="times over the 9 shards")
 @click.option("--pairs", "shard_pairs", default=0, show_default=True,
               help="direction pairs a shard; 0: the store's pairs_per_shard")
-def main(job_dir, threads, rounds, shard_pairs):
+@click.option("--write-docs", "write_docs_too", is_flag=True, help="also write the table into docs/benchmarks.md (bench.report)")
+def main(job_dir, threads, rounds, shard_pairs, write_docs_too):
     threads = jit.set_threads(threads)
     store = os.path.join(job_dir, "store.zarr")
     group = zarr.open_group(store, mode="r")
@@ -52,8 +51,9 @@ def main(job_dir, threads, rounds, shard_pairs):
             shards += [int(js[int(q * (len(js) - width - 3))]) for q in (0.1, 0.5, 0.9)]
     print(f"machine: {platform.processor() or platform.machine()}, {len(os.sched_getaffinity(0))} cores, "
           f"python {platform.python_version()}; {threads} thread(s)")
-    print(f"job {job_dir}: N = {len(ijk):,}, {len(pairs)} pairs; {len(shards)} shards of {width} pairs, "
-          f"3 per dominant axis, {rounds} round(s)")
+    about = (f"Job `{job_dir}`: N = {len(ijk):,}, {len(pairs)} pairs; {len(shards)} shards of {width} pairs, "
+             f"3 per dominant axis, {rounds} round(s), {threads} thread(s).")
+    print(about)
     t = dict.fromkeys(["trace_pairs", "voxel_major"], 0.0)
     entries = 0
     for r in range(rounds + 1):  # round 0 warms up on the first shard only
@@ -68,11 +68,15 @@ def main(job_dir, threads, rounds, shard_pairs):
                 for name, dt in zip(t, (t1 - t0, t2 - t1)):
                     t[name] += dt
                 entries += int(counts.sum())
-    print(f"{'part':<18} {'s':>8} {'ns / entry (CPU)':>17}")
+    say = Transcript()
+    say(f"{'part':<18} {'s':>8} {'ns / entry (CPU)':>17}")
     for name, v in t.items():
-        print(f"{name:<18} {v:8.3f} {v / entries * 1e9 * threads:17.1f}")
+        say(f"{name:<18} {v:8.3f} {v / entries * 1e9 * threads:17.1f}")
     whole = sum(t.values())
-    print(f"{'all':<18} {whole:8.3f} {whole / entries * 1e9 * threads:17.1f}   ({entries:,} entries)")
+    say(f"{'all':<18} {whole:8.3f} {whole / entries * 1e9 * threads:17.1f}   ({entries:,} entries)")
+    if write_docs_too:
+        write_docs("trace", f"{about}\n\n" + fenced(say.text()), command_line(),
+                   title="Where a parallel-lines visibility task spends its time")
 
 
 if __name__ == "__main__":
