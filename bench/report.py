@@ -43,9 +43,8 @@ class Provenance:
     command: str  # the exact command line
 
     def markdown(self) -> str:
-        """Two lines: date, machine and commit; the command."""
-        return (f"Measured {self.date} on {self.machine}; commit `{self.commit}`.  \n"
-                f"Command: `{self.command}`")
+        """Two paragraphs: date, machine and commit; the command."""
+        return f"Measured {self.date} on {self.machine}; commit `{self.commit}`.\n\nCommand: `{self.command}`"
 
 
 def cpu_model() -> str:
@@ -149,7 +148,8 @@ def bench_markers(name: str) -> tuple[str, str]:
     return f"<!-- bench:{name} -->", f"<!-- /bench:{name} -->"
 
 
-def write_docs(name: str, body: str, command: str, page: Path = DOCS_PAGE, title: str | None = None) -> Path:
+def write_docs(name: str, body: str, command: str, page: Path = DOCS_PAGE, title: str | None = None,
+               prov: Provenance | None = None) -> Path:
     """Write/replace the block of bench ``name`` in ``page``: a heading, provenance, ``body`` (markdown).
 
     Parameters
@@ -164,10 +164,13 @@ def write_docs(name: str, body: str, command: str, page: Path = DOCS_PAGE, title
         The docs page, ``docs/benchmarks.md`` unless told.
     title : str, optional
         Heading of the block (default ``bench.NAME``).
+    prov : Provenance, optional
+        Taken when the measurement started (default: now, for ``command``).
     """
     begin, end = bench_markers(name)
     heading = f"## {title or f'`bench.{name}`'}"
-    content = f"{heading}\n\n{provenance(command).markdown()}\n\n{body.strip()}\n"
+    prov = prov or provenance(command)
+    content = f"{heading}\n\n{prov.markdown()}\n\n{body.strip()}\n"
     path = write_block(page, begin, end, content, new_file=PAGE_TITLE)
     print(f"wrote the {name} block of {path}", flush=True)
     return path

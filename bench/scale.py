@@ -1,10 +1,10 @@
-"""The headline experiment: how each stage scales with N and R, against this machine's disk.
+"""How each stage of a whole job scales with N and R, against this machine's disk.
 
     python -m bench.scale --living-room --scales 1/8,1/4,1/2,1 --radius 30 \\
         --radii 10,15,20,30 --radii-scale 1/8 --compare-scale 1/8 --out bench/out/scale
     python -m bench.scale --config configs/cornell_box/cornell_box.toml --resolution 48 --radius 12
 
-Every job runs as its own ``radiosity run --config CFG --out JOBDIR`` subprocess
+Every job runs as its own ``python -m pipeline.cli run CFG --out JOBDIR`` subprocess
 (fresh job directory) and prints one table per run, one row per stage.  What is
 measured, and how (nothing printed is assumed or copied from elsewhere):
 
@@ -80,23 +80,18 @@ and disk), ``bench.scale_report`` (tables and notes).
 
 from __future__ import annotations
 
-import shutil
-import subprocess
 import sys
-import time
 from pathlib import Path
 
 import click
 
 from bench.report import command_line, demote_headings, write_docs
-from bench.scale_config import config_copy
-from bench.scale_job import job_command
+from bench.scale_job import job_command, warm_up
 from bench.scale_machine import header_lines, machine_info, measure_disk, parse_size
 from bench.scale_plan import Plan, ScaleOptions, make_plan, run_spec
 from bench.scale_report import compare_section, run_header, run_notes, scaling_section, stage_table, write_outputs
 
 ROOT = Path(__file__).resolve().parents[1]
-WARMUP_OVERRIDES = {("voxelization", "resolution"): 16, ("visibility", "radius"): 3.0}
 
 
 def measure_machine(opts: ScaleOptions, out: Path):
@@ -109,29 +104,6 @@ def measure_machine(opts: ScaleOptions, out: Path):
         except OSError as err:
             disk_error = f"failed: {err}"
     return machine, disk, header_lines(machine, disk, disk_error)
-
-
-def warm_up(plan: Plan, out: Path, workers) -> None:
-    """One unreported tiny job per visibility method the plan uses, so that numba's cache is warm."""
-    from pipeline.config import ConfigError, load_config
-
-    warm = {}
-    for i, spec in enumerate(plan.specs.values()):
-        cfg = config_copy(spec.source, out / "configs" / f"warmup-{i}.toml", spec.overrides_dict() | WARMUP_OVERRIDES)
-        try:
-            m = getattr(load_config(cfg).visibility, "method", "default")
-        except ConfigError:
-            continue  # the run itself reports why
-        warm.setdefault(m, cfg)
-    job = out / "jobs" / "warmup"
-    for m, cfg in warm.items():
-        shutil.rmtree(job, ignore_errors=True)
-        t0 = time.perf_counter()
-        proc = subprocess.run(job_command() + ["run", str(cfg), "--out", str(job), "--quiet"]
-                              + (["--workers", str(workers)] if workers else []), capture_output=True, cwd=ROOT)
-        click.echo(f"warm-up   {m} visibility: {time.perf_counter() - t0:.1f} s, exit status {proc.returncode} "
-                   "(not reported)")
-        shutil.rmtree(job, ignore_errors=True)
 
 
 def run_all(plan: Plan, opts: ScaleOptions, out: Path, disk, doc: dict, md: list) -> int:
@@ -194,7 +166,7 @@ def run_scale(opts: ScaleOptions) -> dict:
     md = ["# bench.scale", "```\n" + "\n".join(head) + "\n```"]
     write_outputs(out, doc, None)
     if opts.warmup:
-        warm_up(plan, out, opts.workers)
+        warm_up([(spec.source, spec.overrides_dict()) for spec in plan.specs.values()], out, opts.workers)
     doc["failed"] = run_all(plan, opts, out, disk, doc, md)
     series_sections(plan, doc, md)
     write_outputs(out, doc, md)

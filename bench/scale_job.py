@@ -19,6 +19,7 @@ from pathlib import Path
 import click
 import numpy as np
 
+from bench.scale_config import config_copy
 from bench.scale_machine import proc_io
 from bench.scale_sampler import IO_KEYS, STATUS_POLL_S, TreeSampler
 
@@ -27,6 +28,7 @@ ROOT = Path(__file__).resolve().parents[1]
 # voxelize start, the last two end at the render start / begin there
 FORWARD = ("voxelize", "cluster_start", "visibility")
 BACKWARD = ("propagate", "render")
+WARMUP_OVERRIDES = {("voxelization", "resolution"): 16, ("visibility", "radius"): 3.0}
 
 
 def read_json(path: Path):
@@ -49,6 +51,33 @@ def fresh_job_dir(job: Path):
             raise click.ClickException(f"{job}: exists and is not a job directory; not deleting it")
         shutil.rmtree(job)
     job.parent.mkdir(parents=True, exist_ok=True)
+
+
+def warm_up(sources, out: Path, workers) -> None:
+    """One unreported tiny job per visibility method of ``sources`` [(config, overrides)], so that numba's cache is warm.
+
+    The first run of a kernel in a fresh checkout compiles it (minutes); a
+    measured job should not pay that.
+    """
+    from pipeline.config import ConfigError, load_config
+
+    warm = {}
+    for i, (source, overrides) in enumerate(sources):
+        cfg = config_copy(source, out / "configs" / f"warmup-{i}.toml", dict(overrides) | WARMUP_OVERRIDES)
+        try:
+            m = getattr(load_config(cfg).visibility, "method", "default")
+        except ConfigError:
+            continue  # the run itself reports why
+        warm.setdefault(m, cfg)
+    job = out / "jobs" / "warmup"
+    for m, cfg in warm.items():
+        shutil.rmtree(job, ignore_errors=True)
+        t0 = time.perf_counter()
+        proc = subprocess.run(job_command() + ["run", str(cfg), "--out", str(job), "--quiet"]
+                              + (["--workers", str(workers)] if workers else []), capture_output=True, cwd=ROOT)
+        click.echo(f"warm-up   {m} visibility: {time.perf_counter() - t0:.1f} s, exit status {proc.returncode} "
+                   "(not reported)")
+        shutil.rmtree(job, ignore_errors=True)
 
 
 def _poll(proc, sampler: TreeSampler, status_path: Path, t_start: float, interval: float):
