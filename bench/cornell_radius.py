@@ -3,7 +3,7 @@
     python -m bench.cornell_radius [--radii 20,24,28,30] [--out bench/out/cornell_radius] [--write-docs]
 
 For each R, the default config (``configs/cornell_box/cornell_box.toml``)
-with only ``[visibility] radius`` changed runs as its own ``radiosity run``
+with only ``[visibility] radius`` changed runs as its own ``python -m pipeline.cli run``
 (fresh job directory), and its B is compared with
 ``tests/data/cornell_reference.npz`` (20,000 voxels of the same voxelization:
 R does not move the voxels, so one reference serves every R; no Mitsuba

@@ -78,6 +78,7 @@ class HeadlineOptions:
     write: bool = True
     readme: Path = README
     docs: Path = DOCS_PAGE
+    jobs: Path | None = None
 
 
 @dataclass(frozen=True)
@@ -93,6 +94,7 @@ class Row:
     peak_rss: float | None
     largest_process_rss: float | None
     store_bytes: int
+    load_before: float  # 1-minute load average when the job started
     voxel_rmse: float | None = None
     worst_surface: float | None = None
     worst_surface_name: str | None = None
@@ -132,7 +134,7 @@ def measure_case(key: str, case: Case, tmp: Path, workers) -> Row:
     from pipeline.config import load_config
 
     job, log = tmp / key / "job", tmp / key / "job.log"
-    click.echo(f"\n{case.label}: python -m pipeline.cli run {case.config.relative_to(ROOT)} ...")
+    click.echo(f"\n{case.label}: python -m pipeline.cli run {shown(case.config)} ...")
     raw = run_job(case.config, job, log, SAMPLE_INTERVAL_S, workers)
     if raw["rc"] != 0:
         raise click.ClickException(f"{case.label}: the job failed (exit {raw['rc']}):\n{log.read_text()[-3000:]}")
@@ -141,9 +143,12 @@ def measure_case(key: str, case: Case, tmp: Path, workers) -> Row:
     rss = [s["rss"] for s in raw["samples"]]
     report = accuracy(job, case.reference, config) if case.reference is not None else None
     worst, name = worst_surface(report) if report else (None, None)
-    return Row(case.label, case.config, int(timings["voxels"]), float(config.visibility.radius), method_label(config),
-               raw["wall"], float(max(rss)) if rss else None, float(raw["totals"]["max_rss_one_process"]),
-               int(timings["store_bytes"]), report["voxel_rel_rmse"] if report else None, worst, name)
+    return Row(case=case.label, config=case.config, voxels=int(timings["voxels"]),
+               radius=float(config.visibility.radius), method=method_label(config), seconds=raw["wall"],
+               peak_rss=float(max(rss)) if rss else None,
+               largest_process_rss=float(raw["totals"]["max_rss_one_process"]),
+               store_bytes=int(timings["store_bytes"]), load_before=raw["load_before"][0],
+               voxel_rmse=report["voxel_rel_rmse"] if report else None, worst_surface=worst, worst_surface_name=name)
 
 
 def measure_scale(opts: HeadlineOptions) -> Row:
@@ -160,9 +165,18 @@ def measure_scale(opts: HeadlineOptions) -> Row:
     info = result["info"]
     config = load_config(Path(result["job_dir"]) / "config.toml")
     total = next(r for r in result["stages"] if r["stage"] == "total")
-    return Row("Living room, scale 1", LIVING_ROOM, int(info["N"]), float(config.visibility.radius), method_label(config),
-               result["wall"], total["peak_rss"], float(result["totals"]["max_rss_one_process"]),
-               int(info["timings"]["store_bytes"]))
+    return Row(case="Living room, scale 1", config=LIVING_ROOM, voxels=int(info["N"]),
+               radius=float(config.visibility.radius), method=method_label(config), seconds=result["wall"],
+               peak_rss=total["peak_rss"], largest_process_rss=float(result["totals"]["max_rss_one_process"]),
+               store_bytes=int(info["timings"]["store_bytes"]), load_before=result["load_before"][0])
+
+
+def shown(path: Path) -> str:
+    """``path`` relative to the repository root where it lies inside it."""
+    try:
+        return str(path.resolve().relative_to(ROOT))
+    except ValueError:
+        return str(path)
 
 
 def percent(x) -> str:
@@ -171,23 +185,24 @@ def percent(x) -> str:
 
 def table(rows: list[Row]) -> str:
     """The headline table (markdown)."""
-    head = ("| case | voxels | R | method | whole job s | peak memory | store | per-voxel RMSE vs Mitsuba "
+    head = ("| case | voxels | R | method | whole job s | peak memory | store bytes | per-voxel RMSE vs Mitsuba "
             "| worst surface mean error |")
     lines = [head, "|---|---:|---:|---|---:|---:|---:|---:|---:|"]
     for r in rows:
         peak = "-" if r.peak_rss is None else f"{r.peak_rss / 2**30:.2f} GiB"
         worst = percent(r.worst_surface) + (f" ({r.worst_surface_name})" if r.worst_surface_name else "")
-        lines.append(f"| {r.case} (`{r.config.relative_to(ROOT)}`) | {r.voxels:,} | {r.radius:g} | {r.method} "
+        lines.append(f"| {r.case} (`{shown(r.config)}`) | {r.voxels:,} | {r.radius:g} | {r.method} "
                      f"| {r.seconds:.1f} | {peak} | {r.store_bytes / 1e6:,.1f} MB | {percent(r.voxel_rmse)} | {worst} |")
     return "\n".join(lines)
 
 
 def notes(rows: list[Row]) -> str:
     """How the columns were measured, with the largest single process of each case."""
-    largest = ", ".join(f"{r.case} {r.largest_process_rss / 2**30:.2f} GiB" for r in rows if r.largest_process_rss)
+    largest = "; ".join(f"{r.case}: {r.largest_process_rss / 2**30:.2f} GiB" for r in rows if r.largest_process_rss)
+    load = "; ".join(f"{r.case}: {r.load_before:.2f}" for r in rows)
     return ("Whole job: wall time of `python -m pipeline.cli run CONFIG --out JOBDIR`, fresh job directory, numba's "
-            "cache warm. Peak memory: the largest RSS summed over the job's process tree (driver and dask workers, "
-            f"sampled every {SAMPLE_INTERVAL_S:g} s); largest single process: {largest}. Store: bytes of `store.zarr`. "
+            f"cache warm; load average when each job started ({load}). Peak memory: the largest RSS summed over the job's process tree (driver and dask workers, "
+            f"sampled every {SAMPLE_INTERVAL_S:g} s); largest single process ({largest}). Store: bytes of `store.zarr`. "
             "Accuracy: `reference.compare` against the stored Mitsuba 3 reference in `tests/data/`.")
 
 
@@ -212,11 +227,11 @@ def headline(opts: HeadlineOptions) -> list[Row]:
     prov = provenance(command_line())
     rows = []
     with tempfile.TemporaryDirectory(prefix="headline-") as tmp:
-        tmp = Path(tmp)
+        where = Path(tmp) if opts.jobs is None else opts.jobs.resolve()
         if opts.warmup and opts.cases:
-            warm_up([(CASES[k].config, {}) for k in opts.cases], tmp, opts.workers)
+            warm_up([(CASES[k].config, {}) for k in opts.cases], where, opts.workers)
         for key in opts.cases:
-            rows.append(measure_case(key, CASES[key], tmp, opts.workers))
+            rows.append(measure_case(key, CASES[key], where, opts.workers))
     if opts.scale:
         rows.append(measure_scale(opts))
     click.echo(f"\n{table(rows)}\n\n{notes(rows)}\n\n{prov.markdown()}")
@@ -240,6 +255,8 @@ def headline(opts: HeadlineOptions) -> list[Row]:
               help="the README whose headline block is replaced")
 @click.option("--docs", type=click.Path(dir_okay=False, path_type=Path), default=DOCS_PAGE, show_default=True,
               help="the docs page that gets the same block (bench.report)")
+@click.option("--jobs", type=click.Path(file_okay=False, path_type=Path), default=None,
+              help="keep the Cornell job directories here (default: a temporary directory, deleted)")
 def main(**options):
     """Headline figures of whole jobs: time, peak memory, store bytes, accuracy against Mitsuba 3."""
     headline(HeadlineOptions(**options))

@@ -190,7 +190,7 @@ def run_scale(opts: ScaleOptions) -> dict:
 @click.option("--compare-propagation", type=click.Choice(["jacobi", "config"]), default="jacobi", show_default=True,
               help="[propagation] method of both comparison runs; 'config' keeps the config's")
 @click.option("--method", type=click.Choice(["walk", "parallel"]), help="[visibility] method of the series (default: the config's)")
-@click.option("--workers", type=int, help="LocalCluster workers (radiosity run --workers; default one per core)")
+@click.option("--workers", type=int, help="LocalCluster workers (pipeline.cli run --workers; default one per core)")
 @click.option("--out", "out", type=click.Path(file_okay=False, path_type=Path), default=ROOT / "bench" / "out" / "scale",
               show_default=True, help="results, config copies, job directories")
 @click.option("--disk-bytes", default="2GiB", show_default=True, help="size of the disk bandwidth test file")
