@@ -23,6 +23,7 @@ import numpy as np
 import zarr
 
 from bench.report import Transcript, command_line, fenced, write_docs
+from pipeline import schema
 
 
 def candidates():
@@ -46,9 +47,9 @@ def candidates():
 
 def sample_blocks(group, chunks):
     """Raw int32 chunks spread over the visibility store; (blocks, what they are)."""
-    if "visibility/lines" in group:
-        lines = group["visibility/lines"]
-        counts = np.asarray(group["visibility/line_counts"][...], np.int64)
+    if schema.VISIBILITY_LINES.name in group:
+        lines = group[schema.VISIBILITY_LINES.name]
+        counts = np.asarray(group[schema.VISIBILITY_LINE_COUNTS.name][...], np.int64)
         pps = int(lines.attrs["pairs_per_shard"])
         width = lines.chunks[1]
         # full chunks only: (shard, chunk) pairs inside each shard's used prefix
@@ -57,7 +58,7 @@ def sample_blocks(group, chunks):
         pick = [full[i] for i in np.linspace(0, len(full) - 1, min(chunks, len(full))).astype(int)]
         blocks = [np.ascontiguousarray(lines[s, k * width : (k + 1) * width]) for s, k in pick]
         return blocks, f"{len(blocks)} chunks of {lines.chunks} of visibility/lines, store shape {lines.shape}"
-    hits = group["visibility/hits"]
+    hits = group[schema.VISIBILITY_HITS.name]
     rows = hits.chunks[0]
     n_chunks = -(-hits.shape[0] // rows)
     pick = np.linspace(0, n_chunks - 1, min(chunks, n_chunks)).astype(int)

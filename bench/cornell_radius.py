@@ -31,6 +31,7 @@ import click
 
 from bench.report import command_line, write_docs
 from bench.scale_config import config_copy
+from pipeline import schema
 
 ROOT = Path(__file__).resolve().parents[1]
 CONFIG = ROOT / "configs" / "cornell_box" / "cornell_box.toml"
@@ -63,7 +64,7 @@ def run_one(radius: float, out: Path) -> dict:
 
     g = zarr.open_group(str(job / "store.zarr"), mode="r")
     return {
-        "radius": radius, "voxels": int(g["voxels/ijk"].shape[0]), "directions": int(g["directions/offset"].shape[0]),
+        "radius": radius, "voxels": int(g[schema.VOXELS_IJK.name].shape[0]), "directions": int(g[schema.DIRECTIONS_OFFSET.name].shape[0]),
         "seconds": timings["seconds"], "sweeps": len(history), "wall": wall, "peak_rss_mib": peak_kib / 1024,
         "store_bytes": int(timings["store_bytes"]), "worst_surface": report["worst_surface_error"],
         "worst_name": max(report["surfaces"], key=lambda s: max(abs(e) for e in s["rel_error"]))["surface"],

@@ -27,6 +27,7 @@ import zarr
 
 import pipeline
 from bench.report import Transcript, command_line, fenced, write_docs
+from pipeline import schema
 from pipeline.config import parse_config
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -59,8 +60,8 @@ def config_for(resolution, radius, out, method="walk", tolerance=1e-5):
 def part_means(job):
     g = zarr.open_group(str(job / "store.zarr"), mode="r")
     names = g.attrs["material_names"]
-    b = g["radiosity/B"][...].astype(np.float64)
-    mat = g["voxels/material"][...]
+    b = g[schema.RADIOSITY_B.name][...].astype(np.float64)
+    mat = g[schema.VOXELS_MATERIAL.name][...]
     return {names[m]: b[mat == m].mean(axis=0) for m in np.unique(mat)}
 
 

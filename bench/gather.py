@@ -25,6 +25,7 @@ import click
 import numpy as np
 
 from bench.report import Transcript, command_line, fenced, write_docs
+from pipeline import schema
 from pipeline import stages
 from pipeline.config import load_config
 from pipeline.stores import JobDir
@@ -72,7 +73,7 @@ def main(job_dir, chunks, rounds, write_docs_too):
         raise click.UsageError(f"{job_dir}: not a parallel-lines job")
     solid = stages.direction_solid_angles(vis.offsets, vis.solid_angle, config.propagation.direction_weights)
     wdir = direction_weights(vis.offsets, solid)
-    lines = job.open_store()["visibility/lines"]
+    lines = job.open_store()[schema.VISIBILITY_LINES.name]
     codec = stages._blosc_for(lines)
     if codec is None:
         raise click.UsageError(f"{job_dir}: visibility/lines is not stored with Blosc alone")

@@ -22,6 +22,7 @@ import numpy as np
 from bench.scale_config import config_copy
 from bench.scale_machine import proc_io
 from bench.scale_sampler import IO_KEYS, STATUS_POLL_S, TreeSampler
+from pipeline import schema
 
 ROOT = Path(__file__).resolve().parents[1]
 # stages in the order job.py runs them; the first three are chained from the
@@ -147,7 +148,7 @@ def _render_start(anchors: dict, job: Path, how: list):
     if "render" in anchors:
         how.append("render start: status.json")
         return anchors["render"]
-    b_meta = job / "store.zarr" / "radiosity" / "B" / "zarr.json"
+    b_meta = job / "store.zarr" / schema.RADIOSITY_B.name / "zarr.json"
     if b_meta.is_file():
         how.append("render start: mtime of radiosity/B/zarr.json")
         return b_meta.stat().st_mtime
@@ -305,12 +306,12 @@ def inspect_job(job: Path, log: Path) -> dict:
     """What the job left behind: timings, sizes, N, |Sigma_R|, sweeps, shards, lines."""
     store = job / "store.zarr"
     info = {"timings": read_json(job / "timings.json"), "status": read_json(job / "state" / "status.json")}
-    ijk, offsets = array_shape(store, "voxels/ijk"), array_shape(store, "directions/offset")
+    ijk, offsets = array_shape(store, schema.VOXELS_IJK.name), array_shape(store, schema.DIRECTIONS_OFFSET.name)
     info["N"] = ijk[0] if ijk else (info["timings"] or {}).get("voxels")
     info["directions"] = offsets[0] if offsets else None
-    info["hits_shape"] = array_shape(store, "visibility/hits")
+    info["hits_shape"] = array_shape(store, schema.VISIBILITY_HITS.name)
     _visibility_info(store, info)
-    battrs = (read_json(store / "radiosity" / "B" / "zarr.json") or {}).get("attributes", {})
+    battrs = (read_json(store / schema.RADIOSITY_B.name / "zarr.json") or {}).get("attributes", {})
     info["iterations"] = battrs.get("iterations")
     info["propagation_method"] = battrs.get("method")
     info["converged"] = battrs.get("converged")

@@ -8,6 +8,8 @@ from pathlib import Path
 
 import numpy as np
 
+from pipeline import schema
+
 LABELS = {
     "startup": "startup *",
     "voxelize": "voxelize",
@@ -248,8 +250,8 @@ def b_difference(job_a: Path, job_b: Path):
     try:
         import zarr
 
-        a = np.asarray(zarr.open_array(str(job_a / "store.zarr"), path="radiosity/B", mode="r")[...], np.float64)
-        b = np.asarray(zarr.open_array(str(job_b / "store.zarr"), path="radiosity/B", mode="r")[...], np.float64)
+        a = np.asarray(zarr.open_array(str(job_a / "store.zarr"), path=schema.RADIOSITY_B.name, mode="r")[...], np.float64)
+        b = np.asarray(zarr.open_array(str(job_b / "store.zarr"), path=schema.RADIOSITY_B.name, mode="r")[...], np.float64)
     except Exception:
         return None
     if a.shape != b.shape or not a.size:

@@ -23,6 +23,7 @@ import numpy as np
 import zarr
 
 from bench.report import Transcript, command_line, fenced, write_docs
+from pipeline import schema
 from pipeline import stages
 from workers import jit, parallel_lines as pl
 
@@ -38,10 +39,10 @@ def main(job_dir, threads, rounds, shard_pairs, write_docs_too):
     threads = jit.set_threads(threads)
     store = os.path.join(job_dir, "store.zarr")
     group = zarr.open_group(store, mode="r")
-    if "visibility/lines" not in group:
+    if schema.VISIBILITY_LINES.name not in group:
         raise click.UsageError(f"{job_dir}: not a parallel-lines job")
-    key = group["visibility/lines"].attrs["key"]
-    width = shard_pairs or int(group["visibility/lines"].attrs["pairs_per_shard"])
+    key = group[schema.VISIBILITY_LINES.name].attrs["key"]
+    width = shard_pairs or int(group[schema.VISIBILITY_LINES.name].attrs["pairs_per_shard"])
     nb, dims, ijk, nq, crease, offsets, pairs, layout, solid = stages._lines_inputs(store, key)
     axis = np.array([pl.line_frame(*offsets[pairs[j, 0]].astype(np.int64))[0] for j in range(len(pairs))])
     shards = []
