@@ -1,7 +1,11 @@
 """Every persistent array of the job store, declared once.
 
-Other tools read these names: keep them stable.  README.md ("Store layout")
-documents the same table for users.
+Code names an array by its constant here (``schema.VOXELS_IJK.name`` is the
+zarr path ``"voxels/ijk"``), never by a string of its own, and creates it
+from its spec (``pipeline.stores``): dtype, dimensions, codec and the
+attributes every array carries.  Other tools read these names: keep them
+stable.  ``ARRAYS`` maps each name to its spec in declaration order, the
+order of the store-format table in the documentation.
 """
 
 from dataclasses import dataclass
@@ -12,85 +16,149 @@ from zarr.codecs import BloscCodec, BloscShuffle
 
 @dataclass(frozen=True)
 class ArraySpec:
+    """One stored array.
+
+    name : zarr path in the job store, dtype : numpy dtype, dims : dimension
+    names (N voxels, M materials, D directions, W the walk's row width, P
+    direction pairs, S shards, E entries of a shard, K chunks of a shard
+    row), units, doc : what it holds, chunks : the chunking rule, codec :
+    the compression (one of ``CODECS``).
+    """
+
     name: str
     dtype: np.dtype
     dims: tuple[str, ...]
     units: str
     doc: str
+    chunks: str
+    codec: str
+
+    def compressors(self):
+        """The zarr codec for ``create_array(compressors=...)``."""
+        return CODECS[self.codec]()
+
+    def attributes(self, **extra):
+        """Attributes stored with the array: dims, units and doc, and ``extra``."""
+        return {"dims": list(self.dims), "units": self.units, "doc": self.doc, **extra}
 
 
-def _spec(name, dtype, dims, units, doc):
-    return ArraySpec(name, np.dtype(dtype), dims, units, doc)
+# ----------------------------------------------------------------------------
+# codecs, each chosen by ``bench/codecs.py``
 
 
-ARRAYS = {
-    s.name: s
-    for s in (
-        _spec("voxels/ijk", "int32", ("N", "3"), "voxel", "grid coordinates of each surface voxel (ids are Morton ranks)"),
-        _spec("voxels/position", "float32", ("N", "3"), "world", "world coordinates of voxel centres"),
-        _spec("voxels/normal", "float32", ("N", "3"), "1", "unit normal interpolated from the mesh"),
-        _spec("voxels/normal_int", "int32", ("N", "3"), "1/4096", "integer normal used by the visibility pass"),
-        _spec("voxels/crease", "int8", ("N",), "1", "1 for a voxel on a crease (box edge or corner), 0 elsewhere"),
-        _spec("voxels/material", "int32", ("N",), "index", "material of each voxel, row of materials/*"),
-        _spec("voxels/emission_weight", "float32", ("N",), "1", "fraction of its material's exitance the voxel emits"),
-        _spec("materials/reflectance", "float32", ("M", "3"), "1", "RGB reflectance rho in [0, 1)"),
-        _spec("materials/exitance", "float32", ("M", "3"), "W/m^2", "RGB exitance E"),
-        _spec("octree/children", "int32", ("nodes", "8"), "index", "octree node table (see workers/octree.py)"),
-        _spec("directions/offset", "int32", ("D", "3"), "voxel", "the voxels v of the discrete sphere Sigma_R"),
-        _spec("directions/solid_angle", "float64", ("D",), "sr/pi", "A(v): solid angle of the faces F(v), over pi"),
-        _spec("visibility/hits", "int32", ("N", "W"), "index", "I(x, v) over x's front directions; -1 background, -2 padding"),
-        _spec("visibility/pairs", "int32", ("P", "2"), "index", "direction pairs (v, -v) of the parallel store, sphere indices"),
-        _spec("visibility/lines", "int32", ("S", "E"), "index",
-              "parallel store: per shard of pairs, each voxel's row in id order: for each pair with v . n != 0, I(x, v) if v . n > 0 else I(x, -v); -1 background"),
-        _spec("visibility/line_counts", "int64", ("P", "2"), "1", "voxels of each pair with v . n > 0 and with v . n < 0"),
-        _spec("visibility/line_heads", "int64", ("S", "K", "2"), "index",
-              "per chunk of a shard row: the voxel of its first entry, and that voxel's entries in earlier chunks"),
-        _spec("visibility/back_weight", "float32", ("S", "N"), "sr/pi",
-              "per shard (one row for the walk), each voxel's sum of cos * A(v) over the lines that meet a surface from behind"),
-        _spec("visibility/buried", "int8", ("N",), "1", "0 open; 1 sealed, 2 partial for a voxel inside a solid (its back hits carry more than half its weight): every line of a sealed voxel (back hits 99% of the weight or more), and every line of a partial one that does not escape (a back hit, a miss, a hit in its 26-neighbourhood), sees the voxel itself"),
-        _spec("radiosity/B", "float32", ("N", "3"), "W/m^2", "RGB radiosity of each voxel"),
-    )
-}
+def small_codec():
+    """Blosc zstd level 3 with byte shuffle: the arrays written once and read whole."""
+    return BloscCodec(cname="zstd", clevel=3, shuffle=BloscShuffle.shuffle)
 
 
 def visibility_codec():
-    """Codec of ``visibility/hits``, chosen by ``bench/codecs.py`` on the Cornell box.
+    """Codec of ``visibility/hits``: Blosc zstd level 5 with byte shuffle.
 
-    Blosc zstd level 5 with byte shuffle.  Measured on the default Cornell
-    job (N = 25k, R = 20, 8 chunks of 1024 x 2013 int32, one thread): ratio
-    5.1x against 3.5x for zstd + bitshuffle and 3.4x for lz4 + shuffle, and
-    it decodes at about 1.3 GB/s, several times faster than the propagation
-    gathers a chunk, so the sweep never waits for the disk.  Encoding at
-    about 100 MB/s costs a few percent of the visibility stage, which writes
-    each chunk once; the propagation reads it every sweep.
+    The walk's store is written once and read every sweep: zstd 5 with byte
+    shuffle compresses the int32 rows best of the codecs ``bench/codecs.py``
+    compares, and decodes faster than the propagation gathers a chunk, so
+    the sweep does not wait for the disk.
     """
     return BloscCodec(cname="zstd", clevel=5, shuffle=BloscShuffle.shuffle, typesize=4)
 
 
 def lines_codec():
-    """Codec of ``visibility/lines`` (the parallel store), chosen by ``bench/codecs.py``.
+    """Codec of ``visibility/lines`` (the parallel store): Blosc lz4 with byte shuffle.
 
-    Blosc lz4 with byte shuffle: the propagation decodes the whole store
-    every sweep, and at the paper's scale (18 GB of int32) decoding is a
-    large part of a sweep; lz4 decodes several times faster than zstd.
+    The propagation decodes the whole store every sweep, and at the paper's
+    scale decoding is a large part of a sweep; lz4 decodes several times
+    faster than zstd.
     """
     return BloscCodec(cname="lz4", clevel=5, shuffle=BloscShuffle.shuffle, typesize=4)
-
-
-def small_codec():
-    return BloscCodec(cname="zstd", clevel=3, shuffle=BloscShuffle.shuffle)
 
 
 def back_weight_codec():
     """Codec of ``visibility/back_weight``: Blosc zstd level 1 with byte shuffle.
 
-    The parallel store writes one row of N float32 a shard, and its shard
-    task is on the visibility stage's critical path.  A row of the living
-    room at scale 1 (N = 984,721, one thread, 12-18, a scratch timing of the
-    codec alone): zstd 1 encodes it in 15 ms at 2.61x, zstd 3
-    (``small_codec``) in 38 ms at 2.81x, lz4 in 6 ms at 1.97x.  Level 1
-    saves 3 s of task time in the stage's 136 shards for 12 MB more on disk
-    (204 against 192 MB, ``du`` of two scale-1 stores); the array is read
-    once, by the buried test.
+    The parallel store writes one row of N float32 a shard, on the
+    visibility stage's critical path; the array is read once, by the buried
+    test.  Level 1 encodes a row several times faster than level 3 for a
+    slightly larger file.
     """
     return BloscCodec(cname="zstd", clevel=1, shuffle=BloscShuffle.shuffle)
+
+
+def default_codec():
+    """zarr's own default (Zstd level 0): the small index arrays of the parallel store."""
+    return "auto"
+
+
+CODECS = {
+    "Blosc zstd 3, byte shuffle": small_codec,
+    "Blosc zstd 5, byte shuffle": visibility_codec,
+    "Blosc lz4 5, byte shuffle": lines_codec,
+    "Blosc zstd 1, byte shuffle": back_weight_codec,
+    "zarr default (Zstd 0)": default_codec,
+}
+
+# chunks of the arrays written whole (``pipeline.stores.write_array``)
+WHOLE_ROWS = "(min(rows, 262144), whole rows)"
+
+
+def _spec(name, dtype, dims, units, doc, chunks=WHOLE_ROWS, codec="Blosc zstd 3, byte shuffle"):
+    return ArraySpec(name, np.dtype(dtype), dims, units, doc, chunks, codec)
+
+
+VOXELS_IJK = _spec("voxels/ijk", "int32", ("N", "3"), "voxel",
+                   "grid coordinates of each surface voxel; voxel ids are their Morton ranks")
+VOXELS_POSITION = _spec("voxels/position", "float32", ("N", "3"), "world", "world coordinates of voxel centres")
+VOXELS_NORMAL = _spec("voxels/normal", "float32", ("N", "3"), "1",
+                      "unit normal: the mesh's interpolated normals at the voxel's samples; on a crease voxel the "
+                      "area-weighted mean of the faces in its cube")
+VOXELS_NORMAL_INT = _spec("voxels/normal_int", "int32", ("N", "3"), "1/4096",
+                          "the normal rounded to integers (scale 4096), used by the visibility and the gather")
+VOXELS_CREASE = _spec("voxels/crease", "int8", ("N",), "1", "1 for a voxel on a crease (box edge or corner), 0 elsewhere")
+VOXELS_MATERIAL = _spec("voxels/material", "int32", ("N",), "index", "material of each voxel, row of materials/*")
+VOXELS_EMISSION_WEIGHT = _spec("voxels/emission_weight", "float32", ("N",), "1",
+                               "fraction of its material's exitance the voxel emits")
+MATERIALS_REFLECTANCE = _spec("materials/reflectance", "float32", ("M", "3"), "1", "RGB reflectance rho in [0, 1)")
+MATERIALS_EXITANCE = _spec("materials/exitance", "float32", ("M", "3"), "W/m^2", "RGB exitance E")
+OCTREE_CHILDREN = _spec("octree/children", "int32", ("nodes", "8"), "index", "octree node table (see workers/octree.py)")
+DIRECTIONS_OFFSET = _spec("directions/offset", "int32", ("D", "3"), "voxel", "the voxels v of the discrete sphere Sigma_R")
+DIRECTIONS_SOLID_ANGLE = _spec("directions/solid_angle", "float64", ("D",), "sr/pi",
+                               "A(v): solid angle of the faces F(v), over pi")
+VISIBILITY_HITS = _spec("visibility/hits", "int32", ("N", "W"), "index",
+                        "the walk's store: I(x, v) over x's front directions in sphere order; -1 background, "
+                        "-2 padding", chunks="(chunk_voxels, W)", codec="Blosc zstd 5, byte shuffle")
+VISIBILITY_PAIRS = _spec("visibility/pairs", "int32", ("P", "2"), "index",
+                         "direction pairs (v, -v) of the parallel store, sphere indices")
+VISIBILITY_LINES = _spec("visibility/lines", "int32", ("S", "E"), "index",
+                         "parallel store: per shard of pairs, each voxel's row in id order: for each pair with "
+                         "v . n != 0, I(x, v) if v . n > 0 else I(x, -v); -1 background",
+                         chunks="(1, chunk_entries)", codec="Blosc lz4 5, byte shuffle")
+VISIBILITY_LINE_COUNTS = _spec("visibility/line_counts", "int64", ("P", "2"), "1",
+                               "voxels of each pair with v . n > 0 and with v . n < 0",
+                               chunks="(pairs_per_shard, 2)", codec="zarr default (Zstd 0)")
+VISIBILITY_LINE_HEADS = _spec("visibility/line_heads", "int64", ("S", "K", "2"), "index",
+                              "per chunk of a shard row: the voxel of its first entry, and that voxel's entries in "
+                              "earlier chunks", chunks="(1, K, 2)", codec="zarr default (Zstd 0)")
+VISIBILITY_BACK_WEIGHT = _spec("visibility/back_weight", "float32", ("S", "N"), "sr/pi",
+                               "per shard (one row for the walk), each voxel's sum of cos * A(v) over the lines that "
+                               "meet a surface from behind",
+                               chunks="(1, chunk_voxels) for the walk, (1, N) for the parallel store",
+                               codec="Blosc zstd 1, byte shuffle")
+VISIBILITY_BURIED = _spec("visibility/buried", "int8", ("N",), "1",
+                          "0 open; 1 sealed, 2 partial for a voxel inside a solid (its back hits carry more than half "
+                          "its weight): every line of a sealed voxel (back hits 99% of the weight or more), and every "
+                          "line of a partial one that does not escape (a back hit, a miss, a hit in its "
+                          "26-neighbourhood), sees the voxel itself")
+RADIOSITY_B = _spec("radiosity/B", "float32", ("N", "3"), "W/m^2", "RGB radiosity of each voxel")
+
+ARRAYS = {
+    s.name: s
+    for s in (
+        VOXELS_IJK, VOXELS_POSITION, VOXELS_NORMAL, VOXELS_NORMAL_INT, VOXELS_CREASE, VOXELS_MATERIAL,
+        VOXELS_EMISSION_WEIGHT, MATERIALS_REFLECTANCE, MATERIALS_EXITANCE, OCTREE_CHILDREN, DIRECTIONS_OFFSET,
+        DIRECTIONS_SOLID_ANGLE, VISIBILITY_HITS, VISIBILITY_PAIRS, VISIBILITY_LINES, VISIBILITY_LINE_COUNTS,
+        VISIBILITY_LINE_HEADS, VISIBILITY_BACK_WEIGHT, VISIBILITY_BURIED, RADIOSITY_B,
+    )
+}
+
+# the arrays of either visibility store: a new store replaces them all
+VISIBILITY_ARRAYS = (VISIBILITY_HITS, VISIBILITY_LINES, VISIBILITY_LINE_COUNTS, VISIBILITY_LINE_HEADS,
+                     VISIBILITY_PAIRS, VISIBILITY_BACK_WEIGHT, VISIBILITY_BURIED)

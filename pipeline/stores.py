@@ -31,7 +31,8 @@ from pathlib import Path
 import numpy as np
 import zarr
 
-from pipeline.schema import ARRAYS, small_codec, visibility_codec
+from pipeline import schema
+from pipeline.schema import ARRAYS
 
 
 def atomic_write_bytes(path, data):
@@ -158,20 +159,23 @@ def _is_not_zombie(pid):
 # arrays
 
 
-def write_array(group, name, data, chunks=None):
-    """Create (or replace) the declared array ``name`` in ``group`` and fill it."""
-    spec = ARRAYS[name]
+def write_array(group, spec, data, chunks=None):
+    """Create (or replace) the declared array ``spec`` (an ``ArraySpec`` of ``pipeline.schema``) and fill it.
+
+    Chunks default to ``schema.WHOLE_ROWS``: up to 2**18 rows, whole rows.
+    """
+    spec = ARRAYS[spec] if isinstance(spec, str) else spec
     data = np.ascontiguousarray(data, dtype=spec.dtype)
     if data.ndim != len(spec.dims):
-        raise ValueError(f"{name}: expected {len(spec.dims)} dimensions {spec.dims}, got shape {data.shape}")
+        raise ValueError(f"{spec.name}: expected {len(spec.dims)} dimensions {spec.dims}, got shape {data.shape}")
     arr = group.create_array(
-        name,
+        spec.name,
         shape=data.shape,
         dtype=spec.dtype,
         chunks=chunks or _default_chunks(data.shape),
-        compressors=small_codec(),
+        compressors=spec.compressors(),
         overwrite=True,
-        attributes={"dims": list(spec.dims), "units": spec.units, "doc": spec.doc},
+        attributes=spec.attributes(),
     )
     if data.size:
         arr[...] = data
@@ -183,19 +187,18 @@ def _default_chunks(shape):
     return (rows,) + tuple(shape[1:])
 
 
+def _create(group, spec, shape, chunks, fill_value, attributes):
+    # an empty array of the declared spec, filled by the visibility shards
+    return group.create_array(
+        spec.name, shape=shape, dtype=spec.dtype, chunks=chunks, compressors=spec.compressors(),
+        fill_value=fill_value, overwrite=True, attributes=spec.attributes(**attributes),
+    )
+
+
 def create_visibility(group, rows, width, chunk_voxels, key, attrs):
     """Create an empty ``visibility/hits`` (N, W) int32 with row chunks of ``chunk_voxels``."""
-    spec = ARRAYS["visibility/hits"]
-    return group.create_array(
-        spec.name,
-        shape=(rows, width),
-        dtype=spec.dtype,
-        chunks=(min(chunk_voxels, max(rows, 1)), max(width, 1)),
-        compressors=visibility_codec(),
-        fill_value=-2,
-        overwrite=True,
-        attributes={"dims": list(spec.dims), "units": spec.units, "doc": spec.doc, "key": key, **attrs},
-    )
+    return _create(group, schema.VISIBILITY_HITS, (rows, width), (min(chunk_voxels, max(rows, 1)), max(width, 1)), -2,
+                   {"key": key, **attrs})
 
 
 def create_back_weight(group, rows, n, chunk_voxels, key):
@@ -204,14 +207,8 @@ def create_back_weight(group, rows, n, chunk_voxels, key):
     (the walk's shards are voxel ranges, aligned with the chunks of ``visibility/hits``).
     See ``workers.buried``.
     """
-    from pipeline.schema import back_weight_codec
-
-    spec = ARRAYS["visibility/back_weight"]
-    return group.create_array(
-        spec.name, shape=(rows, max(n, 1)), dtype=spec.dtype, chunks=(1, min(chunk_voxels, max(n, 1))),
-        compressors=back_weight_codec(), fill_value=0.0, overwrite=True,
-        attributes={"dims": list(spec.dims), "units": spec.units, "doc": spec.doc, "key": key},
-    )
+    return _create(group, schema.VISIBILITY_BACK_WEIGHT, (rows, max(n, 1)), (1, min(chunk_voxels, max(n, 1))), 0.0,
+                   {"key": key})
 
 
 def create_lines(group, shards, width, pairs_per_shard, n_pairs, chunk_entries, key, attrs):
@@ -222,37 +219,15 @@ def create_lines(group, shards, width, pairs_per_shard, n_pairs, chunk_entries, 
     the sum of its pairs' counts); chunks past it are never written and take
     no disk.  Each shard writes its own chunks of all three arrays.
     """
-    from pipeline.schema import lines_codec
-
-    spec = ARRAYS["visibility/lines"]
     common = {"key": key, "pairs_per_shard": pairs_per_shard, **attrs}
-    counts = group.create_array(
-        "visibility/line_counts", shape=(n_pairs, 2), dtype="int64", chunks=(pairs_per_shard, 2), fill_value=-1,
-        overwrite=True, attributes={"dims": ["P", "2"], **common},
-    )
+    counts = _create(group, schema.VISIBILITY_LINE_COUNTS, (n_pairs, 2), (pairs_per_shard, 2), -1, common)
     chunk = min(chunk_entries, max(width, 1))
     # per chunk of each shard row: the voxel of its first entry and how many
     # of that voxel's entries lie in the chunks before (workers.parallel_lines.voxel_major)
-    group.create_array(
-        "visibility/line_heads", shape=(shards, -(-max(width, 1) // chunk), 2), dtype="int64",
-        chunks=(1, -(-max(width, 1) // chunk), 2), fill_value=-1, overwrite=True,
-        attributes={"dims": ["S", "K", "2"], **common},
-    )
-    lines = group.create_array(
-        spec.name,
-        shape=(shards, width),
-        dtype=spec.dtype,
-        chunks=(1, chunk),
-        compressors=lines_codec(),
-        fill_value=0,
-        overwrite=True,
-        attributes={"dims": list(spec.dims), "units": spec.units, "doc": spec.doc, **common},
-    )
+    k = -(-max(width, 1) // chunk)
+    _create(group, schema.VISIBILITY_LINE_HEADS, (shards, k, 2), (1, k, 2), -1, common)
+    lines = _create(group, schema.VISIBILITY_LINES, (shards, width), (1, chunk), 0, common)
     return lines, counts
-
-
-def read_array(group, name):
-    return np.asarray(group[name][...])
 
 
 def remove_path(path):
@@ -266,20 +241,34 @@ def remove_path(path):
 # ----------------------------------------------------------------------------
 # visibility shard markers
 
+# a shard's marker: ``shard-000012.done`` in the store key's marker folder
+_MARKER = "shard-{:06d}.done"
 
-def shard_marker(job: JobDir, key: str, shard: int) -> Path:
-    return job.shard_marker_dir(key) / f"shard-{shard:06d}.done"
+
+def shard_marker_name(shard: int) -> str:
+    """File name of shard ``shard``'s completion marker."""
+    return _MARKER.format(shard)
 
 
-def mark_shard_done(job: JobDir, key: str, shard: int, info: dict):
-    atomic_write_json(shard_marker(job, key, shard), info)
+def _marker_shard(name: str):
+    # the shard a marker's file name stands for, or None for any other file
+    prefix, suffix = _MARKER.split("{")[0], _MARKER.split("}")[1]
+    digits = name[len(prefix) : len(name) - len(suffix)]
+    if name.startswith(prefix) and name.endswith(suffix) and digits.isdigit():
+        return int(digits)
+    return None
+
+
+def write_shard_marker(marker_dir, shard: int, info: dict):
+    """Vouch for a finished shard: written after all of its chunks (a shard without one is traced again)."""
+    atomic_write_json(Path(marker_dir) / shard_marker_name(shard), info)
 
 
 def shards_done(job: JobDir, key: str) -> set[int]:
     folder = job.shard_marker_dir(key)
     if not folder.is_dir():
         return set()
-    return {int(p.name[6:12]) for p in folder.glob("shard-*.done")}
+    return {s for s in (_marker_shard(p.name) for p in folder.iterdir()) if s is not None}
 
 
 def drop_other_visibility_markers(job: JobDir, key: str):
@@ -374,13 +363,13 @@ def visibility_rows(group):
     background, -2 padding), so tests and tools read both methods alike.
     Memory is N x D: meant for test scenes, not for the paper's.
     """
-    if "visibility/hits" in group:
-        return np.asarray(group["visibility/hits"][...])
-    nq = np.asarray(group["voxels/normal_int"][...], np.int64)
-    offsets = np.asarray(group["directions/offset"][...], np.int64)
-    pairs = np.asarray(group["visibility/pairs"][...])
-    counts = np.asarray(group["visibility/line_counts"][...], np.int64)
-    lines = group["visibility/lines"]
+    if schema.VISIBILITY_HITS.name in group:
+        return np.asarray(group[schema.VISIBILITY_HITS.name][...])
+    nq = np.asarray(group[schema.VOXELS_NORMAL_INT.name][...], np.int64)
+    offsets = np.asarray(group[schema.DIRECTIONS_OFFSET.name][...], np.int64)
+    pairs = np.asarray(group[schema.VISIBILITY_PAIRS.name][...])
+    counts = np.asarray(group[schema.VISIBILITY_LINE_COUNTS.name][...], np.int64)
+    lines = group[schema.VISIBILITY_LINES.name]
     pps = int(lines.attrs["pairs_per_shard"])
     dots = nq @ offsets.T  # (N, D)
     front = dots > 0

@@ -22,6 +22,8 @@ The upper side bounds the remaining error, much more tightly than the
 contraction factor alone wherever the slow modes are not excited.
 """
 
+from typing import NamedTuple
+
 import numpy as np
 
 
@@ -102,3 +104,141 @@ def anderson_mix(xs, fs):
         gamma = np.linalg.pinv(gram, rcond=1e-12, hermitian=True) @ (dF.T @ fs[-1][:, k])
         out[:, k] -= dG @ gamma
     return out
+
+
+def error_scale(b, emit):
+    """What the error bound is relative to: the brightest reflected radiosity, max |B - E|.
+
+    Relative to max |B| the bound would be relative to the lights: in the
+    Cornell box the light's B is over a hundred times the brightest wall's,
+    and a bound of 1e-3 of it would leave the walls about 1% short of the
+    converged answer.  The emitted part E is exact from the first sweep;
+    what the iteration still changes is the reflected part.  Falls back to
+    max |B| where nothing reflects.  ``b``, ``emit``: (N, 3).
+    """
+    if len(b) == 0:
+        return 0.0
+    top = float(np.abs(b - emit).max())
+    return top if top > 0 else float(np.abs(b).max())
+
+
+def contraction_bound(rel, q):
+    """``q/(1-q) rel``: the remaining error after a sweep that changed B by ``rel``, for a q-contraction.
+
+    ``||B* - B_i|| <= q/(1-q) ||B_i - B_{i-1}||``: for rho near 1 the last
+    change alone underestimates the remaining error by 1/(1-rho), so the
+    stopping rule is on a bound, not on it.
+    """
+    return rel * q / (1.0 - q) if q < 1.0 else float("inf")
+
+
+class Observed(NamedTuple):
+    """What an accelerator makes of a sweep: the error bound, the fields it adds to the history, the log's note."""
+
+    bound: float
+    record: dict
+    note: str
+
+
+class Extrapolation:
+    """The plain iteration, its error bound tightened by the ratio bounds; with ``extrapolate``, the safe jump.
+
+    The propagation loop calls :meth:`resume` once, then for every sweep
+    ``S`` from iterate x: :meth:`observe` (x, S(x)), then :meth:`next_iterate`
+    and :meth:`checkpoint`.  :attr:`answer` is what the job writes.
+    """
+
+    def __init__(self, extrapolate):
+        self.extrapolate = bool(extrapolate)
+        self.delta_prev = None
+        self.answer = None
+
+    def resume(self, b, state):
+        """Start from iterate ``b`` and a checkpoint's arrays ``state`` (``{}`` for none); returns the iterate."""
+        self.delta_prev = state.get("delta_prev")
+        self.answer = b
+        return b
+
+    def observe(self, x, s, f, top, bound):
+        """Take the sweep ``s = S(x)``, ``f = s - x``, relative to ``top`` (:func:`error_scale`)."""
+        b = s
+        lo = hi = used = None
+        ratios = ratio_bounds(self.delta_prev, f, 1e-13 * top) if self.delta_prev is not None else None
+        if ratios is not None:
+            lo, hi = ratios
+            used = lo if self.extrapolate and 0.0 < lo < 1.0 else 0.0
+            if top > 0:
+                bound = min(bound, remaining_error(f, used, hi) / top)
+            if used:
+                b = extrapolate(b, f, used)
+        # after a jump the next change is no longer G times this one: skip a sweep
+        self.delta_prev = None if used else f
+        self.answer = b
+        note = (f"  ratios [{lo:.4f}, {hi:.4f}]" if lo is not None else "") + ("  extrapolated" if used else "")
+        return Observed(bound, {"ratio_lo": lo, "ratio_hi": hi, "extrapolated": bool(used)}, note)
+
+    def next_iterate(self, converged):
+        return self.answer
+
+    def checkpoint(self, converged):
+        """The arrays a checkpoint holds to resume bit for bit: the iterate, and the last change if it is used next."""
+        return {"b": self.answer} if self.delta_prev is None else {"b": self.answer, "delta_prev": self.delta_prev}
+
+
+class AndersonMixing:
+    """Anderson mixing of depth ``depth`` (:func:`anderson_mix`), with the protocol of :class:`Extrapolation`.
+
+    Each sweep maps the mixed iterate x to S(x); the error bound is the
+    contraction bound on S(x), ``q/(1-q) |S(x) - x|``, so the stopping rule
+    stays honest, and the answer written is S(x) itself, never a mixture.
+    Every checkpoint holds the next iterate and the last depth + 1 pairs
+    (x, S(x)); the residuals are recomputed from them with the very same
+    subtraction, so a resumed job continues bit for bit as an uninterrupted
+    one would.
+    """
+
+    def __init__(self, depth):
+        self.depth = int(depth)
+        self.xs, self.gs, self.fs = [], [], []
+        self.answer = None
+        self._next = None
+
+    def resume(self, b, state):
+        count = 0
+        while f"x{count}" in state:
+            count += 1
+        self.xs = [state[f"x{i}"] for i in range(count)]
+        self.gs = [state[f"g{i}"] for i in range(count)]  # S(x) of each x in xs
+        self.fs = [g - x for x, g in zip(self.xs, self.gs)]
+        self.answer = self.gs[-1] if self.gs else b  # S(x) of the last sweep: what the job writes
+        self._next = b
+        return b
+
+    def observe(self, x, s, f, top, bound):
+        change = float(np.abs(f).max()) if len(f) else 0.0
+        # restart the mixing when the residual grew: the history no longer
+        # describes the map near the iterate
+        if self.fs and change > float(np.abs(self.fs[-1]).max()):
+            self.xs, self.gs, self.fs = [], [], []
+        keep = self.depth + 1
+        self.xs, self.gs, self.fs = (self.xs + [x])[-keep:], (self.gs + [s])[-keep:], (self.fs + [f])[-keep:]
+        self.answer = s
+        mixed = len(self.xs) - 1
+        record = {"ratio_lo": None, "ratio_hi": None, "extrapolated": False, "mixed": mixed}
+        return Observed(bound, record, f"  mixing {mixed}")
+
+    def next_iterate(self, converged):
+        self._next = self.answer if converged else anderson_mix(self.xs, self.fs)
+        return self._next
+
+    def checkpoint(self, converged):
+        arrays = {"b": self._next}
+        if not converged:
+            arrays.update({f"x{i}": x for i, x in enumerate(self.xs)})
+            arrays.update({f"g{i}": g for i, g in enumerate(self.gs)})
+        return arrays
+
+
+def accelerator(anderson, extrapolate):
+    """The accelerator of ``[propagation] anderson`` (depth, 0 for none) and ``extrapolate`` (bool)."""
+    return AndersonMixing(anderson) if anderson else Extrapolation(extrapolate)

@@ -25,7 +25,7 @@ to the voxel y it meets first, which gets it as irradiance over its own area
 a(y).  ``a = 1 / max|n_i|`` voxel^2 is the area of surface one voxel stands
 for (a digital plane has one voxel per column along its dominant axis) and
 ``s(x)`` the per-voxel factor of the sweeps' weights, so the weights of x's
-lines sum to 1: x sends out ``E(x) a(x)``, the power ``pipeline.stages.
+lines sum to 1: x sends out ``E(x) a(x)``, the power ``workers.emission.
 emission_weights`` gave it, with the cosine law of its normal, whatever its
 cube looks like.  ``f`` (:func:`centre_factor`) moves each line's share from
 the receiver's near face to its centre; it averages out to about 1 (1.0067
@@ -41,10 +41,12 @@ into_solid``) and lines the buried rule drops at the receiver
 PARTIAL voxel).  Only OPEN voxels shoot.
 """
 
+from typing import NamedTuple
+
 import numpy as np
 from numba import prange
 
-from workers.buried import PARTIAL, SEALED
+from workers.buried import OPEN, PARTIAL, SEALED
 from workers.jit import index, kernel
 from workers.lines import NO_DIRECTION, first_hit
 from workers.propagate import _escapes
@@ -171,3 +173,66 @@ def shot_irradiance(hits, ids, offsets, wdir, scale, emit, area, nq, ijk, buried
                 out[iy, c] += w * emit[ix, c] / area[iy]
                 sent[c] += w * emit[ix, c]
     return sent
+
+
+# An emitting material of fewer voxels shoots all of them, not only those with
+# open sides: the parallel lines' gather meets the inside of such an emitter
+# too seldom.  A line of a family holds up to two cells of a slab, and where
+# the first is a shot voxel of the outline it hides the one behind it
+# (``bench/small_light.py --panel`` measures a panel's irradiance).
+SMALL_EMITTER_VOXELS = 32
+# Shooters per batch of shot lines: the hits of one batch are (batch, D) int32.
+SHOOT_BATCH = 1024
+
+
+def shooters(sides, emitting, material, n_materials, buried):
+    """``(N,) bool``: the emitter voxels that shoot their emitted light.
+
+    Those with open sides (``sides (N,)`` from ``workers.silhouette.
+    open_sides``, nonzero where open) and all of an emitter of fewer than
+    SMALL_EMITTER_VOXELS voxels, of the OPEN voxels (``buried (N,) int8``).
+    ``emitting (N,) bool``, ``material (N,) int32``, ``n_materials`` M.
+    """
+    counts = np.bincount(material[emitting], minlength=n_materials)
+    return ((sides != 0) | (emitting & (counts[material] < SMALL_EMITTER_VOXELS))) & (buried == OPEN)
+
+
+class ShotScene(NamedTuple):
+    """What the shot reads: the octree and voxels as ``shoot_lines`` takes them, the weights as ``shot_irradiance``."""
+
+    children: np.ndarray  # (nodes, 8) int32
+    depth: int
+    dims: np.ndarray  # (3,) int64
+    ijk: np.ndarray  # (N, 3) int32
+    nq: np.ndarray  # (N, 3) int32
+    crease: np.ndarray  # (N,) int8
+    area: np.ndarray  # (N,) float64 voxel^2 (workers.emission.voxel_area)
+    offsets: np.ndarray  # (D, 3) int32
+    wdir: np.ndarray  # (D,) float64
+    scale: np.ndarray  # (N,) float64
+
+
+def shoot_emitters(scene: ShotScene, emit, shot, buried, batch=SHOOT_BATCH):
+    """Irradiance ``(N, 3)`` W/m^2 the ``shot (N,) bool`` voxels' emitted light gives each voxel.
+
+    Each shot voxel (OPEN, see ``workers.buried``) sends its power along the
+    walk's line of every front direction of the sphere, in batches of
+    ``batch`` voxels.  ``emit (N, 3)`` W/m^2, ``buried (N,) int8``.
+
+    Returns ``(irradiance, lines, share)``: the lines shot, and the share of
+    the shot voxels' power E a that reached a receiver's front (None when
+    they have no power).
+    """
+    ids = np.flatnonzero(shot).astype(np.int64)
+    out = np.zeros((len(scene.ijk), 3))
+    sent = np.zeros(3)
+    lines = 0
+    for i in range(0, len(ids), batch):
+        chunk = ids[i : i + batch]
+        hits = shoot_lines(scene.children, scene.depth, scene.dims, scene.ijk, scene.nq, scene.crease, scene.offsets,
+                           chunk)
+        lines += int(np.count_nonzero(hits != NO_DIRECTION))
+        sent += shot_irradiance(hits, chunk, scene.offsets, scene.wdir, scene.scale, emit, scene.area, scene.nq,
+                                scene.ijk, buried, out)
+    power = float((emit[ids] * scene.area[ids, None]).sum())
+    return out, lines, (float(sent.sum()) / power if power > 0 else None)

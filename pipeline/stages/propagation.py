@@ -1,0 +1,194 @@
+"""Stage 3, propagate: iterate B = E + rho * sum w B(I), streaming the visibility store every sweep.
+
+One loop (:func:`iterate`) for both stores and every accelerator: the
+visibility method provides the sweep (``pipeline.stages.sweeps``), the
+accelerator (``workers.accelerate``: none, extrapolation or Anderson
+mixing) what to do between sweeps.  The state of every sweep is
+checkpointed, so a job resumes where it stopped and ends bit for bit as an
+uninterrupted one.
+"""
+
+from __future__ import annotations
+
+import os
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from pipeline import schema
+from pipeline.config import JobConfig
+from pipeline.progress import say
+from pipeline.stages.keys import digest
+from pipeline.stages.sweeps import SweepInputs
+from pipeline.stages.visibility import Visibility, method_for
+from pipeline.stages.voxelize import Voxels
+from pipeline.stores import CheckpointWriter, JobDir, load_checkpoint, write_array
+from workers import jit
+from workers.accelerate import accelerator, contraction_bound, error_scale
+from workers.emission import voxel_area
+from workers.propagate import direction_weights, weight_scales
+from workers.shoot import SMALL_EMITTER_VOXELS, ShotScene, shoot_emitters, shooters
+from workers.silhouette import open_sides
+from workers.sphere import direction_solid_angles
+
+# Bump when a rule of the propagation changes that the key's inputs do not
+# show (the error scale, the buried rule, which voxels shoot): checkpoints
+# of another version are not resumed.
+PROPAGATION_VERSION = 1
+
+
+@dataclass(frozen=True)
+class Radiosity:
+    """The propagation's result: b (N, 3) float64 W/m^2, sweeps done, their history, the sweep resumed from."""
+
+    b: np.ndarray
+    iterations: int
+    history: list
+    resumed_from: int
+
+
+@dataclass(frozen=True)
+class Loop:
+    """What :func:`iterate` needs besides the sweep and the accelerator.
+
+    job, key : where the checkpoints go and the key they carry, q : the
+    contraction factor of one sweep, emit : (N, 3) the E the error scale
+    leaves out, tolerance, max_iterations : the stopping rule.
+    """
+
+    job: JobDir
+    key: str
+    q: float
+    emit: np.ndarray
+    tolerance: float
+    max_iterations: int
+
+
+def propagation_key(vox: Voxels, vis: Visibility, config: JobConfig, shot: np.ndarray | None = None) -> str:
+    """Content hash of everything B depends on: the visibility store, materials, emission, the propagation settings
+    and the voxels that shoot (by id: which voxels shoot follows from rules a checkpoint must not outlive)."""
+    p = config.propagation
+    shot_ids = np.flatnonzero(shot) if shot is not None else np.zeros(0, np.int64)
+    return digest(
+        "propagation", PROPAGATION_VERSION, vis.key, vox.material, vox.reflectance, vox.exitance, vox.emission_weight,
+        config.scene.background, p.method, p.normalize_weights, p.extrapolate, p.anderson, p.direction_weights,
+        # an array part of its own: digest hashes arrays by their bytes
+        shot_ids,
+    )
+
+
+def propagation_stage(config: JobConfig, job: JobDir, vox: Voxels, vis: Visibility, verbose=True) -> Radiosity:
+    """Iterate B = E + rho * sum w B(I), streaming the visibility store in write order every sweep."""
+    p = config.propagation
+    n = vox.n
+    emit = vox.exitance[vox.material] * vox.emission_weight[:, None] if n else np.zeros((0, 3))
+    rho = vox.reflectance[vox.material] if n else np.zeros((0, 3))
+    jit.set_threads(os.cpu_count())
+    solid = direction_solid_angles(vis.offsets, vis.solid_angle, p.direction_weights)
+    scale, sums = weight_scales(vox.nq, vis.offsets, solid, p.normalize_weights)
+    wdir = direction_weights(vis.offsets, solid)
+    # contraction factor of one sweep: the bound on the remaining error uses it
+    q = float(np.max(rho.max(axis=1) * (1.0 if p.normalize_weights else sums))) if n else 0.0
+    shot, emit_kept, emit_sweep = _shoot(vox, vis, wdir, scale, emit, rho, verbose)
+    emit_shot = emit - emit_kept  # the shot voxels' E, added back at the end
+
+    key = propagation_key(vox, vis, config, shot)
+    start = load_checkpoint(job, key, n)
+    it0, state, history = start if start else (0, {"b": emit_sweep.copy()}, [])
+    if start:
+        say(f"propagate    resuming from the checkpoint of sweep {it0}", verbose)
+    inputs = SweepInputs(vox.nq, vox.ijk, vis.offsets, wdir, scale, emit_sweep, rho,
+                         np.asarray(config.scene.background, np.float64), vis.buried)
+    sweep, what = method_for(vis.method).sweep(job, vox, vis, inputs, p.method)
+    accel = f", Anderson mixing of depth {p.anderson}" if p.anderson else (", extrapolating" if p.extrapolate else "")
+    say(
+        f"propagate    {p.method}, {what} per sweep, {int(np.count_nonzero(vis.buried))} voxels inside solids, "
+        f"contraction <= {q:.4f}, stop when the error bound < {p.tolerance:g}" + accel,
+        verbose,
+    )
+    job.set_status(stage="propagate")
+    loop = Loop(job, key, q, emit_kept, p.tolerance, p.max_iterations)
+    b, it, converged = iterate(sweep, accelerator(p.anderson, p.extrapolate), loop, state, it0, history, verbose)
+    b = b + emit_shot
+    arr = write_array(job.open_store(), schema.RADIOSITY_B, b.astype(np.float32))
+    arr.attrs.update(
+        {"iterations": it, "method": p.method, "converged": converged, "residuals": [h["change"] for h in history],
+         "key": key}
+    )
+    if not converged:
+        say(f"propagate    stopped at max_iterations={p.max_iterations} with error bound {history[-1]['bound']:.3e}",
+            verbose)
+    return Radiosity(b, it, history, it0)
+
+
+def iterate(sweep, accel, loop: Loop, state, it0=0, history=None, verbose=False):
+    """Sweep until the error bound is below the tolerance or ``max_iterations`` sweeps are done.
+
+    Parameters
+    ----------
+    sweep : ``sweep(x) -> S(x)``, (N, 3) float64 to a new (N, 3) float64
+    accel : an accelerator of ``workers.accelerate`` (:func:`workers.accelerate.accelerator`)
+    loop : :class:`Loop`
+    state : the arrays of the checkpoint resumed from (``{"b": B_0}`` for a fresh start)
+    it0, history : the sweeps done before, and their history (extended in place)
+
+    Returns
+    -------
+    (answer (N, 3), sweeps done, converged)
+    """
+    history = [] if history is None else history
+    x = accel.resume(state["b"], state)
+    converged = bool(history and history[-1]["bound"] < loop.tolerance)
+    it = it0
+    # the state of sweep k is written while sweep k + 1 runs (pipeline.stores.CheckpointWriter)
+    with CheckpointWriter() as checkpoints:
+        while it < loop.max_iterations and not converged:
+            t0 = time.perf_counter()
+            s = sweep(x)  # a new array (Gauss-Seidel works on a copy)
+            it += 1
+            f = s - x
+            top = error_scale(s, loop.emit)
+            rel = float(np.abs(f).max()) / top if top > 0 else 0.0
+            seen = accel.observe(x, s, f, top, contraction_bound(rel, loop.q))
+            converged = seen.bound < loop.tolerance
+            x = accel.next_iterate(converged)
+            history.append({"iteration": it, "change": rel, "bound": seen.bound, **seen.record,
+                            "monotone": bool(len(f) == 0 or f.min() >= -1e-13 * top),
+                            "seconds": time.perf_counter() - t0})
+            checkpoints.save(loop.job, loop.key, it, accel.checkpoint(converged), history)
+            loop.job.set_status(stage="propagate", iteration=it, residual=rel, error_bound=seen.bound)
+            say(f"propagate    sweep {it:4d}  residual {rel:.3e}  error bound {seen.bound:.3e}{seen.note}"
+                f"  {history[-1]['seconds']:.2f}s", verbose)
+    return accel.answer, it, converged
+
+
+def _shoot(vox, vis, wdir, scale, emit, rho, verbose):
+    """The shot (``workers.shoot``): which voxels shoot, and the E the sweeps carry.
+
+    Emitter voxels whose cube sides stand out of their surface (a light
+    smaller than a voxel, a floating panel's edge), and all of an emitter of
+    a few voxels, shoot their emitted light along the walk's lines before the
+    sweeps; the sweeps iterate on G = B - E(shot), gathering only the
+    reflected part of those voxels' B.  Returns ``shot (N,) bool``, the E
+    the sweeps keep ``(N, 3)`` and the E they carry (kept E plus rho times
+    the shot irradiance).
+    """
+    n = vox.n
+    t0 = time.perf_counter()
+    emitting = emit.max(axis=1) > 0 if n else np.zeros(0, bool)
+    shot = np.zeros(n, bool)
+    if emitting.any():
+        sides = open_sides(vox.ijk, vox.nq, vox.children, vox.depth, emitting & (vox.crease == 0))
+        shot = shooters(sides, emitting, vox.material, len(vox.material_names), vis.buried)
+    if not shot.any():
+        return shot, emit, emit
+    emit_kept = np.where(shot[:, None], 0.0, emit)
+    scene = ShotScene(vox.children, vox.depth, np.asarray(vox.grid.dims, np.int64), vox.ijk, vox.nq, vox.crease,
+                      voxel_area(vox.normal), vis.offsets, wdir, scale)
+    received, lines, share = shoot_emitters(scene, emit, shot, vis.buried)
+    say(f"propagate    {int(np.count_nonzero(shot))} emitter voxels (open sides, or an emitter of under "
+        f"{SMALL_EMITTER_VOXELS} voxels) shot their light along {lines} lines, "
+        f"{'none' if share is None else f'{100.0 * share:.1f}%'} of it delivered to a surface, "
+        f"{time.perf_counter() - t0:.1f}s", verbose)
+    return shot, emit_kept, emit_kept + rho * received

@@ -1,0 +1,95 @@
+"""One sweep of the propagation over a visibility store: ``sweep(b) -> b_new``.
+
+Two stores, two sweeps: :func:`rows_sweep` over the walk's rows and
+:func:`lines_sweep` over the parallel store's shards, both plugged into the
+one propagation loop (``pipeline.stages.propagation``).  Each streams its
+store chunk by chunk in write order and calls the gather kernels of
+``workers.propagate``.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import numpy as np
+
+from pipeline.chunks import prefetched
+from workers.propagate import finish_jacobi, gather_chunk, gauss_seidel_rows, jacobi_rows, pair_weights
+
+
+class SweepInputs(NamedTuple):
+    """What a sweep gathers with, besides the store: equation (3)'s terms, per voxel and per direction."""
+
+    nq: np.ndarray  # (N, 3) int32 integer normals
+    ijk: np.ndarray  # (N, 3) int32 voxel coordinates
+    offsets: np.ndarray  # (D, 3) int32 the sphere's directions
+    wdir: np.ndarray  # (D,) float64 A(v) / |v| (workers.propagate.direction_weights)
+    scale: np.ndarray  # (N,) float64 per-voxel weight factor (workers.propagate.weight_scales)
+    emit: np.ndarray  # (N, 3) float64 W/m^2, the E the sweeps carry
+    rho: np.ndarray  # (N, 3) float64 reflectance
+    background: np.ndarray  # (3,) float64 W/m^2
+    buried: np.ndarray  # (N,) int8 workers.buried states
+
+
+def rows_sweep(read, n_chunks, chunk, method, inputs: SweepInputs):
+    """``sweep(b) -> b_new`` over the walk's rows: ``read(c)`` gives chunk c, rows ``c * chunk ..``, ``(rows, W) int32``.
+
+    ``method``: "jacobi" or "gauss-seidel" (in place, in row order).  The
+    next chunk is read in a thread while the kernel gathers over this one.
+    """
+    t = inputs
+
+    def sweep(b):
+        # Gauss-Seidel updates in place, but into a copy: callers keep the
+        # input (Anderson mixing holds it as x next to S(x))
+        b_new = b.copy() if method == "gauss-seidel" else np.empty_like(b)
+        for c, rows in prefetched(read, n_chunks):
+            if method == "gauss-seidel":
+                gauss_seidel_rows(rows, c * chunk, t.nq, t.ijk, t.offsets, t.wdir, t.scale, t.emit, t.rho, t.background,
+                                  t.buried, b_new)
+            else:
+                jacobi_rows(rows, c * chunk, t.nq, t.ijk, t.offsets, t.wdir, t.scale, t.emit, t.rho, t.background,
+                            t.buried, b, b_new)
+        return b_new
+
+    return sweep
+
+
+def lines_sweep(reader, shards, pairs, heads, inputs: SweepInputs):
+    """``sweep(b) -> b_new``, one Jacobi sweep over the parallel store.
+
+    Parameters
+    ----------
+    reader : ``pipeline.chunks.RowChunks`` over ``visibility/lines``, its
+        work ``[(shard, k, entries)]`` every chunk in write order
+    shards : ``[(p0, p1)]`` the pair range of each shard
+    pairs : (P, 2) int32 direction pairs, heads : (S, K, 2) int64 ``visibility/line_heads``
+    """
+    t = inputs
+    n, threads = len(t.nq), reader.threads
+    weights = [pair_weights(pairs, p0, p1, t.offsets, t.wdir) for p0, p1 in shards]
+    pps = max((p1 - p0 for p0, p1 in shards), default=0)
+    acc = np.zeros((threads, n, 3))
+    own = np.zeros((threads, n))  # weight of the lines of buried voxels that see the voxel itself
+    nq = t.nq.astype(np.int16)  # read once per chunk: half the bytes
+    ijk = np.ascontiguousarray(t.ijk)  # read only on the rows of voxels at a solid's foot
+    wbufs = [np.empty(max(1, pps), np.float64) for _ in range(threads)]  # a row's weights
+    ibufs = [np.empty(max(1, pps), np.int64) for _ in range(threads)]  # and the pair of each entry
+
+    def sweep(b):
+        acc[...] = 0.0
+        own[...] = 0.0
+
+        def visit(th, i, s, rows):
+            _, k, n_k = reader.work[i]
+            vv, ww = weights[s]
+            head = heads[s, k]
+            gather_chunk(rows, n_k, int(head[0]), int(head[1]), vv, ww, nq, ijk, b, t.background, t.buried, acc[th],
+                         own[th], wbufs[th], ibufs[th])
+
+        reader.run(visit)
+        b_new = np.empty_like(b)
+        finish_jacobi(acc, own, t.emit, t.rho, t.scale, b_new)
+        return b_new
+
+    return sweep

@@ -1,0 +1,132 @@
+"""Stage 1, voxelize: scene -> surface voxels, normals, materials, emission weights and the octree."""
+
+from __future__ import annotations
+
+import warnings
+from dataclasses import dataclass
+
+import numpy as np
+
+from pipeline import schema
+from pipeline.config import JobConfig
+from pipeline.progress import say
+from pipeline.scene import load_scene
+from pipeline.stores import JobDir, write_array
+from workers.emission import (
+    crease_flags,
+    crease_voxel_normals,
+    emission_weights,
+    emitter_rims,
+    thin_counts,
+    triangle_areas,
+)
+from workers.grid import Grid, grid_for_bounds
+from workers.lines import NORMAL_SCALE, quantize_normals
+from workers.octree import build_octree, depth_for, morton_order
+from workers.voxelize import voxelize
+
+
+@dataclass(frozen=True)
+class Voxels:
+    """The voxelized scene, in memory.
+
+    ijk : (N, 3) int32, normal : (N, 3) float32, nq : (N, 3) int32,
+    crease : (N,) int8, material : (N,) int32, children : octree, depth : int, grid : Grid,
+    reflectance / exitance : (M, 3) float64 per material.
+    emission_weight : (N,) float64, fraction of its material's exitance each
+        voxel emits (see ``workers.emission.emission_weights``).
+    """
+
+    ijk: np.ndarray
+    normal: np.ndarray
+    nq: np.ndarray
+    crease: np.ndarray
+    material: np.ndarray
+    children: np.ndarray
+    depth: int
+    grid: Grid
+    material_names: tuple
+    reflectance: np.ndarray
+    exitance: np.ndarray
+    emission_weight: np.ndarray
+
+    @property
+    def n(self):
+        return int(self.ijk.shape[0])
+
+
+def voxelize_stage(config: JobConfig, job: JobDir, verbose=True) -> Voxels:
+    """Scene -> surface voxels, normals, materials and the octree; written to the store."""
+    scene = load_scene(config)
+    bmin, bmax = scene.bounds()
+    grid = grid_for_bounds(bmin, bmax, config.voxelization.resolution)
+    depth = depth_for(grid.dims)
+    exitance = np.array([m.exitance for m in scene.materials], np.float64).reshape(-1, 3)
+    reflectance = np.array([m.reflectance for m in scene.materials], np.float64).reshape(-1, 3)
+    names = [m.name for m in scene.materials]
+    tri_grid = grid.to_grid(scene.triangles)
+    # emitters win voxels they share with a coplanar surface (the Cornell light in its ceiling)
+    priority = (exitance.max(axis=1) > 0).astype(np.int32)
+    ijk, normal, material, centred, spread, covered, share = voxelize(
+        tri_grid, scene.corner_normals, scene.triangle_material, priority, np.array(grid.dims), with_centred=True,
+    )
+    # a crease voxel (box edge or corner) averages faces more than 18 degrees apart
+    crease = crease_flags(spread)
+    _warn_thin_surfaces(config, thin_counts(spread, material, len(names)), names)
+    normal = crease_voxel_normals(tri_grid, ijk, normal, crease, grid.dims)
+    mesh_area = np.bincount(scene.triangle_material, weights=triangle_areas(scene.triangles), minlength=len(names))
+    material, rim, rim_area = emitter_rims(tri_grid, scene.triangle_material, exitance, ijk, material, normal,
+                                           grid.dims)
+    weight = emission_weights(normal, covered, share, crease, material, mesh_area, grid.h, rim=rim,
+                              rim_area=rim_area)
+    order = morton_order(ijk)
+    ijk, normal, material, weight, crease = ijk[order], normal[order], material[order], weight[order], crease[order]
+    vox = Voxels(ijk, normal, quantize_normals(normal), crease, material, build_octree(ijk, depth), depth, grid,
+                 tuple(names), reflectance, exitance, weight)
+    _write(job, vox)
+    say(
+        f"voxelize     {len(scene.triangles)} triangles -> {vox.n} surface voxels, grid {grid.dims[0]}x{grid.dims[1]}x"
+        f"{grid.dims[2]}, voxel {grid.h:.4g} world units, octree {len(vox.children)} nodes",
+        verbose,
+    )
+    return vox
+
+
+def _write(job, vox):
+    group = job.open_store()
+    group.attrs.update(
+        {
+            "grid_origin": list(vox.grid.origin),
+            "voxel_size": vox.grid.h,
+            "grid_dims": list(vox.grid.dims),
+            "octree_depth": vox.depth,
+            "normal_scale": NORMAL_SCALE,
+            "material_names": list(vox.material_names),
+        }
+    )
+    write_array(group, schema.VOXELS_IJK, vox.ijk)
+    write_array(group, schema.VOXELS_POSITION, vox.grid.centres(vox.ijk))
+    write_array(group, schema.VOXELS_NORMAL, vox.normal)
+    write_array(group, schema.VOXELS_NORMAL_INT, vox.nq)
+    write_array(group, schema.VOXELS_MATERIAL, vox.material)
+    write_array(group, schema.VOXELS_CREASE, vox.crease)
+    write_array(group, schema.MATERIALS_REFLECTANCE, vox.reflectance)
+    write_array(group, schema.MATERIALS_EXITANCE, vox.exitance)
+    write_array(group, schema.VOXELS_EMISSION_WEIGHT, vox.emission_weight)
+    write_array(group, schema.OCTREE_CHILDREN, vox.children)
+
+
+def _warn_thin_surfaces(config, counts, names):
+    """Warn, naming the materials, about voxels that hold opposite faces (``counts (M,)``, ``workers.emission.thin_counts``)."""
+    if not counts.any():
+        return
+    listed = [m for m in np.argsort(-counts, kind="stable") if counts[m]]
+    named = ", ".join(f"{names[m]!r} ({int(counts[m])})" for m in listed[:3]) + (", ..." if len(listed) > 3 else "")
+    warnings.warn(
+        f"{config.source}: {int(counts.sum())} surface voxels hold faces that point opposite ways ({named}): both "
+        f"sides of a surface thinner than a voxel, or two faces in contact. A voxel carries one normal, so light "
+        f"passes through such a thin surface from one side to the other (faces in contact are hidden, which is "
+        f"harmless); a [voxelization] resolution whose voxel is smaller than the thickness keeps the two sides "
+        f"apart (README, Known limitations)",
+        stacklevel=3,
+    )

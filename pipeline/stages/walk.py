@@ -1,0 +1,98 @@
+"""The walk: one integer line through the octree per voxel and front direction (``[visibility] method = "walk"``).
+
+Shards are ranges of voxels; each writes its rows of ``visibility/hits``
+(N, W) and its voxels' back-hit weights, row 0 of ``visibility/back_weight``.
+The propagation sweeps the rows chunk by chunk (``pipeline.stages.sweeps.
+rows_sweep``).  See ``pipeline.stages.visibility`` for the interface.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import NamedTuple
+
+import numpy as np
+
+from pipeline import schema
+from pipeline.chunks import chunk_range, fsync_chunks
+from pipeline.stages.sweeps import rows_sweep
+from pipeline.stages.visibility import ShardPlan, open_for_shard, shard_ranges
+from pipeline.stores import create_back_weight, create_visibility
+from workers.buried import back_weight_rows
+from workers.visibility import front_counts, trace_rows
+
+
+class WalkLayout(NamedTuple):
+    """The walk's part of ``Visibility``: ``width``, the row width W of ``visibility/hits``."""
+
+    width: int
+
+
+class WalkMethod:
+    """The visibility method of ``visibility/hits`` (interface in ``pipeline.stages.visibility``)."""
+
+    name = "walk"
+    # Bump when the line walk or its own-surface rule changes: stores traced
+    # by another version are not reused.
+    version = 6
+    main = schema.VISIBILITY_HITS
+    task_name = "visibility"
+
+    def check(self, vox):
+        pass
+
+    def plan(self, spec, vox, key, offsets, existing):
+        counts = front_counts(vox.nq, offsets)
+        width = int(counts.max()) if vox.n else 0
+        matches = (
+            existing is not None
+            and existing.attrs.get("key") == key
+            and existing.shape == (vox.n, width)
+            and existing.chunks[0] == min(spec.chunk_voxels, max(vox.n, 1))
+        )
+        tasks = [(s, (a, b, width)) for s, a, b in shard_ranges(vox.n, spec.shard_voxels)]
+        return ShardPlan(tasks, matches, {"width": width, "lines": int(counts.sum())})
+
+    def create(self, group, plan, spec, key, vox, offsets):
+        create_visibility(group, vox.n, plan.extra["width"], spec.chunk_voxels, key,
+                          {"radius": spec.radius, "directions": int(len(offsets)), "version": f"{self.name}-{self.version}"})
+        create_back_weight(group, 1, vox.n, spec.chunk_voxels, key)
+
+    def summary(self, plan, spec, vox, offsets):
+        return (f"visibility   N={vox.n} voxels, |Sigma_R|={len(offsets)} (R={spec.radius}), {plan.extra['lines']} lines, "
+                f"{plan.total} shards of {spec.shard_voxels}")
+
+    def prepare(self, inputs, group):
+        return inputs
+
+    def trace(self, store_path, key, shard, args, inputs, threads):
+        start, stop, width = args
+        t = inputs
+        hits = trace_rows(t.children, t.depth, t.dims, t.ijk, t.nq, t.crease, t.offsets, start, stop, width)
+        back = back_weight_rows(hits, start, t.nq, t.offsets, t.solid)
+        arr = open_for_shard(store_path, schema.VISIBILITY_HITS, key, shard)
+        arr[start:stop] = hits
+        back_arr = open_for_shard(store_path, schema.VISIBILITY_BACK_WEIGHT, key, shard)
+        back_arr[0, start:stop] = back
+        fsync_chunks(store_path, schema.VISIBILITY_HITS, [(c, 0) for c in chunk_range(start, stop, arr.chunks[0])])
+        fsync_chunks(store_path, schema.VISIBILITY_BACK_WEIGHT,
+                     [(0, c) for c in chunk_range(start, stop, back_arr.chunks[1])])
+        return {"rows": stop - start}
+
+    def open(self, job, vox, plan):
+        back = np.asarray(job.open_store()[schema.VISIBILITY_BACK_WEIGHT.name][0, : vox.n], np.float64)
+        return WalkLayout(plan.extra["width"]), back
+
+    def sweep(self, job, vox, vis, inputs, method):
+        n = vox.n
+        hits = job.open_store()[schema.VISIBILITY_HITS.name]
+        chunk = hits.chunks[0]
+        n_chunks = math.ceil(n / chunk) if n else 0
+
+        def read(c):
+            return np.asarray(hits[c * chunk : min(n, (c + 1) * chunk)])
+
+        return rows_sweep(read, n_chunks, chunk, method, inputs), f"{n_chunks} chunks of {chunk} rows"
+
+
+WALK = WalkMethod()
