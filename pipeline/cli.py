@@ -1,8 +1,8 @@
 """``radiosity``: a thin click layer over :mod:`pipeline.job` (``pipeline.run`` / ``resume`` / ``status``).
 
     radiosity run [CONFIG] [--out JOBDIR] [--scheduler ADDRESS] [--workers N]
-    radiosity submit CONFIG --out JOBDIR [--scheduler ADDRESS]
-    radiosity resume JOBDIR [--scheduler ADDRESS]
+    radiosity submit CONFIG --out JOBDIR [--scheduler ADDRESS] [--workers N]
+    radiosity resume JOBDIR [--scheduler ADDRESS] [--workers N] [--detach]
     radiosity status JOBDIR
 """
 
@@ -84,12 +84,7 @@ def submit(config, out, scheduler, workers):
     load_config(config)  # fail now, not in the background
     out = Path(out).resolve()
     out.mkdir(parents=True, exist_ok=True)
-    cmd = [sys.executable, "-m", "pipeline.cli", "run", str(Path(config).resolve()), "--out", str(out)]
-    if scheduler:
-        cmd += ["--scheduler", scheduler]
-    if workers is not None:
-        cmd += ["--workers", str(workers)]
-    _detach(cmd, out)
+    _detach(_command("run", str(Path(config).resolve()), "--out", str(out), scheduler=scheduler, workers=workers), out)
 
 
 @main.command()
@@ -103,10 +98,8 @@ def resume(job_dir, scheduler, workers, detach):
     from pipeline.job import resume as resume_job
 
     if detach:
-        cmd = [sys.executable, "-m", "pipeline.cli", "resume", str(Path(job_dir).resolve())]
-        if scheduler:
-            cmd += ["--scheduler", scheduler]
-        _detach(cmd, Path(job_dir).resolve())
+        _detach(_command("resume", str(Path(job_dir).resolve()), scheduler=scheduler, workers=workers),
+                Path(job_dir).resolve())
         return
     with _interruptible(Path(job_dir)):
         resume_job(job_dir, scheduler=scheduler, workers=workers)
@@ -145,6 +138,16 @@ def _interruptible(job_dir: Path):
     except KeyboardInterrupt:
         click.echo(f"\ninterrupted; finished shards and sweeps are kept: radiosity resume {job_dir.resolve()}", err=True)
         sys.exit(130)
+
+
+def _command(*args, scheduler=None, workers=None):
+    # the command line of a detached run or resume: the same options either way
+    cmd = [sys.executable, "-m", "pipeline.cli", *args]
+    if scheduler:
+        cmd += ["--scheduler", scheduler]
+    if workers is not None:
+        cmd += ["--workers", str(workers)]
+    return cmd
 
 
 def _detach(cmd, out: Path):

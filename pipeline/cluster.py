@@ -5,7 +5,7 @@ numba thread, one worker per core: dask workers get ``OMP_NUM_THREADS=1`` but
 numba would still start a thread per core in every worker and two workers
 would run four threads on two cores.  With an existing scheduler the workers
 are whatever that cluster runs; each visibility task then limits numba to the
-dask threads of its worker (see ``stages.visibility_task``).
+dask threads of its worker (see ``pipeline.stages.visibility.shard_task``).
 """
 
 from __future__ import annotations

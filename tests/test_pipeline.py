@@ -12,6 +12,7 @@ import pytest
 import zarr
 
 import pipeline
+from pipeline import schema
 from pipeline.config import load_config
 from pipeline.images import read_exr
 from pipeline.stores import visibility_rows
@@ -76,12 +77,12 @@ def test_cornell_box_end_to_end(tmp_path):
     result = pipeline.run(cornell_config(tmp_path), tmp_path / "job", verbose=False)
     assert result.converged and result.voxels > 3000
     g = store(result.job_dir)
-    b = g["radiosity/B"][...]
-    pos = g["voxels/position"][...]
-    normal = g["voxels/normal"][...]
+    b = g[schema.RADIOSITY_B.name][...]
+    pos = g[schema.VOXELS_POSITION.name][...]
+    normal = g[schema.VOXELS_NORMAL.name][...]
     n = len(b)
-    assert g["voxels/ijk"].shape == (n, 3) and g["voxels/ijk"].dtype == np.int32
-    assert g["voxels/material"].shape == (n,) and g["visibility/hits"].shape[0] == n
+    assert g[schema.VOXELS_IJK.name].shape == (n, 3) and g[schema.VOXELS_IJK.name].dtype == np.int32
+    assert g[schema.VOXELS_MATERIAL.name].shape == (n,) and g[schema.VISIBILITY_HITS.name].shape[0] == n
     assert np.isfinite(b).all() and (b >= 0).all()
     # colour bleeding: the floor next to the red wall (x ~ 550) is redder than next to the green one (x ~ 0)
     floor = (normal[:, 1] > 0.9) & (pos[:, 1] < 20)
@@ -104,8 +105,8 @@ def test_one_shard_equals_many_shards(tmp_path):
     a, b = store(one.job_dir), store(many.job_dir)
     assert len(list((one.job_dir / "state" / "visibility").glob("*/*.done"))) == 1
     assert len(list((many.job_dir / "state" / "visibility").glob("*/*.done"))) > 10
-    assert np.array_equal(a["visibility/hits"][...], b["visibility/hits"][...])
-    assert np.array_equal(a["radiosity/B"][...], b["radiosity/B"][...])
+    assert np.array_equal(a[schema.VISIBILITY_HITS.name][...], b[schema.VISIBILITY_HITS.name][...])
+    assert np.array_equal(a[schema.RADIOSITY_B.name][...], b[schema.RADIOSITY_B.name][...])
 
 
 def test_parallel_one_shard_equals_many_shards(tmp_path):
@@ -115,11 +116,11 @@ def test_parallel_one_shard_equals_many_shards(tmp_path):
     assert len(list((one.job_dir / "state" / "visibility").glob("*/*.done"))) == 1
     assert len(list((many.job_dir / "state" / "visibility").glob("*/*.done"))) > 10
     assert np.array_equal(visibility_rows(a), visibility_rows(b))
-    assert np.array_equal(a["radiosity/B"][...], b["radiosity/B"][...])
+    assert np.array_equal(a[schema.RADIOSITY_B.name][...], b[schema.RADIOSITY_B.name][...])
     # the same scene by the walk: different lines, close radiosity (measured 2.1%, 1.3%,
     # 1.0% per channel; under 2% with the paper's face weights, which favour other directions)
     walk = pipeline.run(cornell_config(tmp_path, "walk.toml"), tmp_path / "walk", verbose=False)
-    bw, bp = store(walk.job_dir)["radiosity/B"][...], a["radiosity/B"][...]
+    bw, bp = store(walk.job_dir)[schema.RADIOSITY_B.name][...], a[schema.RADIOSITY_B.name][...]
     assert np.abs(bp.mean(axis=0) / bw.mean(axis=0) - 1).max() < 0.03
 
 
@@ -143,7 +144,8 @@ def test_kill_during_visibility_then_resume(tmp_path, method):
     proc.wait()
     time.sleep(1.0)  # let any orphan worker die (none should write after this)
     done_before = {p.name: p.read_bytes() for p in job.glob("state/visibility/*/*.done")}
-    total = int(np.ceil(store(job)["voxels/ijk"].shape[0] / 256)) if method == "walk" else store(job)["visibility/lines"].shape[0]
+    g = store(job)
+    total = int(np.ceil(g[schema.VOXELS_IJK.name].shape[0] / 256)) if method == "walk" else g[schema.VISIBILITY_LINES.name].shape[0]
     assert 3 <= len(done_before) < total
     info = pipeline.status(job)
     assert info["stage"] == "visibility" and not info["running"]
@@ -156,7 +158,7 @@ def test_kill_during_visibility_then_resume(tmp_path, method):
 
     clean = pipeline.run(cfg, tmp_path / "clean", verbose=False)
     assert np.array_equal(visibility_rows(store(job)), visibility_rows(store(clean.job_dir)))
-    assert np.array_equal(store(job)["radiosity/B"][...], store(clean.job_dir)["radiosity/B"][...])
+    assert np.array_equal(store(job)[schema.RADIOSITY_B.name][...], store(clean.job_dir)[schema.RADIOSITY_B.name][...])
     assert pipeline.status(job)["finished"]
 
 
@@ -169,13 +171,13 @@ def test_relight_reuses_visibility(tmp_path, method):
     stamps = {p: p.stat().st_mtime_ns for p in chunks}
     if method == "walk":
         assert len(stamps) == first.voxels // 256 + (first.voxels % 256 > 0)
-    b1 = store(job)["radiosity/B"][...]
+    b1 = store(job)[schema.RADIOSITY_B.name][...]
 
     blue = cornell_config(tmp_path, "relit.toml", red=(0.05, 0.065, 0.63), light=(106.8, 75.4, 25.1), method=method)
     second = pipeline.run(blue, job, verbose=False)
     assert second.visibility_reused and second.shards_computed == 0
     assert all(p.stat().st_mtime_ns == t for p, t in stamps.items())
-    b2 = store(job)["radiosity/B"][...]
+    b2 = store(job)[schema.RADIOSITY_B.name][...]
     assert not np.allclose(b1, b2)
     assert load_config(job / "config.toml").materials["red"].reflectance == (0.05, 0.065, 0.63)
 
@@ -190,11 +192,11 @@ def test_automatic_shards_keep_a_stores_own(tmp_path):
     # depend on them; an explicit other count traces again
     job = tmp_path / "job"
     first = pipeline.run(cornell_config(tmp_path, method="parallel", pairs=7), job, verbose=False)
-    b1 = store(job)["radiosity/B"][...]
+    b1 = store(job)[schema.RADIOSITY_B.name][...]
     auto = pipeline.run(cornell_config(tmp_path, "auto.toml", method="parallel", pairs=0), job, verbose=False)
     assert first.shards_computed > 1 and auto.visibility_reused and auto.shards_computed == 0
-    assert store(job)["visibility/lines"].attrs["pairs_per_shard"] == 7
-    assert np.array_equal(store(job)["radiosity/B"][...], b1)
+    assert store(job)[schema.VISIBILITY_LINES.name].attrs["pairs_per_shard"] == 7
+    assert np.array_equal(store(job)[schema.RADIOSITY_B.name][...], b1)
     other = pipeline.run(cornell_config(tmp_path, "other.toml", method="parallel", pairs=9), job, verbose=False)
     assert not other.visibility_reused and other.shards_computed > 0
 
@@ -206,7 +208,8 @@ def test_existing_scheduler_gives_the_same_answer(tmp_path):
     local = pipeline.run(cfg, tmp_path / "local", verbose=False)
     with LocalCluster(n_workers=1, threads_per_worker=2, processes=True, dashboard_address=None) as cluster:
         remote = pipeline.run(cfg, tmp_path / "remote", scheduler=cluster.scheduler_address, verbose=False)
-    assert np.array_equal(store(local.job_dir)["radiosity/B"][...], store(remote.job_dir)["radiosity/B"][...])
+    b = schema.RADIOSITY_B.name
+    assert np.array_equal(store(local.job_dir)[b][...], store(remote.job_dir)[b][...])
 
 
 def test_submit_detaches_and_status_follows(tmp_path):
@@ -255,7 +258,7 @@ def test_kill_during_propagation_then_resume(tmp_path):
     assert resumed.shards_computed == 0 and resumed.visibility_reused
     clean = pipeline.run(path, tmp_path / "clean", verbose=False)
     assert resumed.iterations == clean.iterations > stopped_at
-    assert np.array_equal(store(job)["radiosity/B"][...], store(clean.job_dir)["radiosity/B"][...])
+    assert np.array_equal(store(job)[schema.RADIOSITY_B.name][...], store(clean.job_dir)[schema.RADIOSITY_B.name][...])
 
 
 def test_local_cluster_leaves_this_process_alone():
@@ -298,7 +301,7 @@ def test_propagation_memory_grows_with_n_not_with_the_store(tmp_path):
 
     job = tmp_path / "job"
     first = pipeline.run(cornell_config(tmp_path, radius=12, chunk=128, shard=1024), job, verbose=False)
-    raw = store(job)["visibility/hits"].nbytes  # N * W * 4 bytes
+    raw = store(job)[schema.VISIBILITY_HITS.name].nbytes  # N * W * 4 bytes
     relit = cornell_config(tmp_path, "relit.toml", radius=12, chunk=128, shard=1024, light=(10.0, 10.0, 10.0))
     tracemalloc.start()
     second = pipeline.run(relit, job, verbose=False)  # visibility reused: propagation and render only
@@ -328,8 +331,8 @@ def test_anderson_mixing_resumes_exactly(tmp_path):
     resumed = pipeline.run(path, stopped, verbose=False)
     clean = pipeline.run(path, tmp_path / "clean", verbose=False)
     assert resumed.converged and resumed.iterations == clean.iterations > 3
-    assert np.array_equal(store(stopped)["radiosity/B"][...], store(clean.job_dir)["radiosity/B"][...])
+    assert np.array_equal(store(stopped)[schema.RADIOSITY_B.name][...], store(clean.job_dir)[schema.RADIOSITY_B.name][...])
     plain = pipeline.run(cornell_config(tmp_path, "plain.toml"), tmp_path / "plain", verbose=False)
-    b_aa = store(clean.job_dir)["radiosity/B"][...].astype(np.float64)
-    b_plain = store(plain.job_dir)["radiosity/B"][...].astype(np.float64)
+    b_aa = store(clean.job_dir)[schema.RADIOSITY_B.name][...].astype(np.float64)
+    b_plain = store(plain.job_dir)[schema.RADIOSITY_B.name][...].astype(np.float64)
     assert np.abs(b_aa - b_plain).max() / b_plain.max() < 2e-4

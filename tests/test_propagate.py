@@ -3,10 +3,11 @@
 import numpy as np
 import pytest
 
+from pipeline.stages.sweeps import SweepInputs, rows_sweep
 from tests import naive
 from tests.test_lines import box_shell, random_scene
 from workers.octree import build_octree, depth_for
-from workers.propagate import direction_weights, gauss_seidel_rows, jacobi_rows, weight_scales
+from workers.propagate import direction_weights, weight_scales
 from workers.sphere import discrete_sphere
 from workers.visibility import front_counts, trace_rows
 
@@ -24,22 +25,18 @@ def traced(ijk, nq, dims, radius, crease=None):
 
 def solve(hits, nq, offsets, solid, emit, rho, sweeps, method, normalize=True, chunk=None, background=(0, 0, 0),
           buried=None, ijk=None):
+    """``sweeps`` sweeps from B = E by the propagation's own rows sweep, over ``hits`` in chunks of ``chunk`` rows."""
     scale, _ = weight_scales(nq, offsets, solid, normalize)
     buried = np.zeros(len(nq), np.int8) if buried is None else buried
     ijk = np.zeros((len(nq), 3), np.int32) if ijk is None else ijk
-    wdir = direction_weights(offsets, solid)
-    bg = np.asarray(background, np.float64)
-    b = emit.copy()
+    inputs = SweepInputs(nq, ijk, offsets, direction_weights(offsets, solid), scale, emit, rho,
+                         np.asarray(background, np.float64), buried)
     chunk = chunk or len(hits)
+    sweep = rows_sweep(lambda c: np.ascontiguousarray(hits[c * chunk : (c + 1) * chunk]), -(-len(hits) // chunk), chunk,
+                       method, inputs)
+    b = emit.copy()
     for _ in range(sweeps):
-        new = b if method == "gauss-seidel" else np.empty_like(b)
-        for r0 in range(0, len(hits), chunk):
-            rows = np.ascontiguousarray(hits[r0 : r0 + chunk])
-            if method == "gauss-seidel":
-                gauss_seidel_rows(rows, r0, nq, ijk, offsets, wdir, scale, emit, rho, bg, buried, b)
-            else:
-                jacobi_rows(rows, r0, nq, ijk, offsets, wdir, scale, emit, rho, bg, buried, b, new)
-        b = new
+        b = sweep(b)
     return b
 
 
@@ -155,3 +152,33 @@ def test_anderson_mixing_reaches_the_same_fixed_point_in_fewer_sweeps():
     assert np.abs(x_mixed - exact).max() < 1e-8 and np.abs(x_plain - exact).max() < 1e-8
     print(f"to 1e-10: {plain} plain sweeps, {mixed} with Anderson(3)")
     assert mixed < plain / 3
+
+
+@pytest.mark.parametrize("anderson, extrapolate", [(0, False), (0, True), (3, False)])
+def test_loop_reaches_the_furnace_and_resumes_bit_for_bit(box, tmp_path, anderson, extrapolate):
+    # the propagation's own loop and accelerators: the closed box's exact answer,
+    # and a job stopped after 3 sweeps and resumed from its checkpoint ends as an
+    # uninterrupted one, float for float
+    from pipeline.stages.propagation import Loop, iterate
+    from pipeline.stores import JobDir, load_checkpoint
+    from workers.accelerate import accelerator
+
+    ijk, nq, hits, offsets, solid = box
+    n = len(ijk)
+    emit = np.full((n, 3), [1.0, 2.0, 0.5])
+    rho = np.full((n, 3), [0.5, 0.3, 0.7])
+    scale, _ = weight_scales(nq, offsets, solid, True)
+    inputs = SweepInputs(nq, ijk, offsets, direction_weights(offsets, solid), scale, emit, rho, np.zeros(3),
+                         np.zeros(n, np.int8))
+    sweep = rows_sweep(lambda c: np.ascontiguousarray(hits[c * 100 : (c + 1) * 100]), -(-n // 100), 100, "jacobi", inputs)
+    whole = Loop(JobDir(tmp_path / "whole"), "key", 0.7, emit, 1e-10, 300)
+    b, sweeps, converged = iterate(sweep, accelerator(anderson, extrapolate), whole, {"b": emit.copy()})
+    assert converged and np.abs(b / (emit / (1 - rho)) - 1).max() < 1e-8
+
+    job = JobDir(tmp_path / "stopped")
+    iterate(sweep, accelerator(anderson, extrapolate), Loop(job, "key", 0.7, emit, 1e-10, 3), {"b": emit.copy()})
+    it0, state, history = load_checkpoint(job, "key", n)
+    assert it0 == 3
+    resumed = Loop(job, "key", 0.7, emit, 1e-10, 300)
+    b2, sweeps2, _ = iterate(sweep, accelerator(anderson, extrapolate), resumed, state, it0, history)
+    assert sweeps2 == sweeps and np.array_equal(b2, b)

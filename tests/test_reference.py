@@ -25,6 +25,7 @@ import numpy as np
 import pytest
 
 from pipeline import reference as R
+from pipeline import schema
 
 ROOT = Path(__file__).resolve().parents[1]
 CONFIG = ROOT / "configs" / "cornell_box" / "cornell_box.toml"
@@ -52,7 +53,7 @@ def _cornell_against_stored(tmp_path_factory, config_path, stored):
 
     import zarr
 
-    ijk = np.asarray(zarr.open_group(str(JobDir(job).store_path), mode="r")["voxels/ijk"][...])
+    ijk = np.asarray(zarr.open_group(str(JobDir(job).store_path), mode="r")[schema.VOXELS_IJK.name][...])
     if len(ijk) != ref["n_voxels"] or not np.array_equal(ijk[ref["ids"]], ref["ijk"]):
         pytest.fail(
             f"the voxels of {config_path.name}'s job ({len(ijk)}) no longer match those of {stored.name} "
@@ -92,8 +93,8 @@ def test_seen_voxels_are_those_the_camera_sees(cornell_walk_run):
     _, job = cornell_walk_run
     seen = R.seen_voxels(job)
     g = zarr.open_group(str(JobDir(job).store_path), mode="r")
-    pos, normal = g["voxels/position"][...], g["voxels/normal"][...]
-    crease, buried = g["voxels/crease"][...], g["visibility/buried"][...]
+    pos, normal = g[schema.VOXELS_POSITION.name][...], g[schema.VOXELS_NORMAL.name][...]
+    crease, buried = g[schema.VOXELS_CREASE.name][...], g[schema.VISIBILITY_BURIED.name][...]
     (cam,) = load_config(JobDir(job).config_path).cameras
     facing = ((np.asarray(cam.position) - pos) * normal).sum(axis=1) > 0
     assert 0.5 < seen.mean() < 0.9  # measured 0.706: the blocks' far sides and what lies under them are not seen

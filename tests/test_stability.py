@@ -9,8 +9,9 @@ import trimesh
 import zarr
 
 import pipeline
+from pipeline import schema
 from pipeline.config import parse_config
-from pipeline.stages import voxelize_stage
+from pipeline.stages.voxelize import voxelize_stage
 from pipeline.stores import JobDir, visibility_rows
 from workers.silhouette import open_sides
 
@@ -58,7 +59,7 @@ def furnace_dir(tmp_path_factory):
 def test_furnace_converges_to_e_over_one_minus_rho(furnace_dir, tmp_path, rho, method):
     mats = {"wall": {"reflectance": [rho, rho / 2, rho], "exitance": [1.0, 2.0, 0.0]}}
     result, g, history = job(tmp_path, [{"mesh": str(furnace_dir / "box.obj"), "material": "wall"}], mats, method=method)
-    b = g["radiosity/B"][...].astype(np.float64)
+    b = g[schema.RADIOSITY_B.name][...].astype(np.float64)
     exact = np.array([1.0, 2.0, 0.0]) / (1 - np.array([rho, rho / 2, rho]))
     assert np.isfinite(b).all()
     assert np.abs(b[:, :2] / exact[:2] - 1).max() < 5e-3  # the issue's 0.5%, measured: < 1e-6
@@ -76,7 +77,7 @@ def test_parallel_lines_furnace(furnace_dir, tmp_path, rho):
     result, g, history = job(tmp_path, [{"mesh": str(furnace_dir / "box.obj"), "material": "wall"}], mats,
                              visibility="parallel")
     assert (visibility_rows(g) != -1).all()
-    b = g["radiosity/B"][...].astype(np.float64)
+    b = g[schema.RADIOSITY_B.name][...].astype(np.float64)
     exact = np.array([1.0, 2.0, 0.0]) / (1 - np.array([rho, rho / 2, rho]))
     assert np.abs(b[:, :2] / exact[:2] - 1).max() < 5e-3
     assert all(h["monotone"] for h in history)
@@ -90,8 +91,8 @@ def test_furnace_without_extrapolation_needs_many_sweeps_and_still_stops_honestl
     obj = [{"mesh": str(furnace_dir / "box.obj"), "material": "wall"}]
     result, g, history = job(tmp_path, obj, mats, extrapolate=False, tolerance=1e-3)
     _, g_exact, _ = job(tmp_path, obj, mats, tolerance=1e-9, name="exact")  # the discrete solution
-    b = g["radiosity/B"][...].astype(np.float64)
-    exact = g_exact["radiosity/B"][...].astype(np.float64)
+    b = g[schema.RADIOSITY_B.name][...].astype(np.float64)
+    exact = g_exact[schema.RADIOSITY_B.name][...].astype(np.float64)
     err = np.abs(b - exact).max() / exact.max()
     assert result.converged and err <= 1e-3
     # a rule on the change alone would have stopped much earlier, with a larger error
@@ -111,7 +112,7 @@ def test_single_plane_does_not_light_itself(tmp_path, visibility):
     hits = visibility_rows(g)
     assert ((hits == -1) | (hits == -2)).all()
     # B = E (times the covered share of a voxel at the plane's outline): no rho * B(self) term
-    assert np.allclose(g["radiosity/B"][...], g["voxels/emission_weight"][...][:, None], rtol=1e-6)
+    assert np.allclose(g[schema.RADIOSITY_B.name][...], g[schema.VOXELS_EMISSION_WEIGHT.name][...][:, None], rtol=1e-6)
 
 
 def test_open_scene_sees_the_background(tmp_path):
@@ -130,7 +131,7 @@ def test_open_scene_sees_the_background(tmp_path):
         tmp_path / "sky.toml",
     )
     result = pipeline.run(config, tmp_path / "sky", verbose=False)
-    b = zarr.open_group(str(result.job_dir / "store.zarr"), mode="r")["radiosity/B"][...]
+    b = zarr.open_group(str(result.job_dir / "store.zarr"), mode="r")[schema.RADIOSITY_B.name][...]
     assert np.allclose(b, [1.0, 0.5, 0.0], rtol=1e-5)
 
 
@@ -148,14 +149,14 @@ def small_light_job(tmp_path, receiver="floor", visibility="walk", size=(0.3, 0.
     _, g, _ = job(tmp_path, [{"mesh": light, "material": "light"}, {"mesh": other, "material": "floor"}], mats,
                   resolution=resolution, radius=30, visibility=visibility)
     names = g.attrs["material_names"]
-    mat = g["voxels/material"][...]
+    mat = g[schema.VOXELS_MATERIAL.name][...]
     return g, mat == names.index("light"), mat == names.index("floor")
 
 
 def test_small_light_emits_its_power(tmp_path):
     g, light, _ = small_light_job(tmp_path)
     h = g.attrs["voxel_size"]
-    weight = g["voxels/emission_weight"][...]
+    weight = g[schema.VOXELS_EMISSION_WEIGHT.name][...]
     # its one voxel (0.25 of area) emits the 0.06 of the real light
     assert light.sum() == 1
     assert 100.0 * (weight[light] * h * h).sum() == pytest.approx(100.0 * 0.06, rel=1e-6)
@@ -171,10 +172,10 @@ def received_and_exact(g, light, rec):
     alone), so what it checks is the power and its cos(theta') falloff.
     """
     h = g.attrs["voxel_size"]
-    b = g["radiosity/B"][...].astype(np.float64)
-    pos = g["voxels/position"][...].astype(np.float64)
-    normal = g["voxels/normal"][...].astype(np.float64)
-    area = g["voxels/emission_weight"][...][light] * h * h
+    b = g[schema.RADIOSITY_B.name][...].astype(np.float64)
+    pos = g[schema.VOXELS_POSITION.name][...].astype(np.float64)
+    normal = g[schema.VOXELS_NORMAL.name][...].astype(np.float64)
+    area = g[schema.VOXELS_EMISSION_WEIGHT.name][...][light] * h * h
     d = pos[rec][:, None, :] - pos[light][None, :, :]  # (receivers, light voxels, 3)
     r2 = (d * d).sum(axis=2)
     cos_rec = np.clip(-(d * normal[rec][:, None, :]).sum(axis=2), 0, None) / np.sqrt(r2)
@@ -225,8 +226,9 @@ def test_larger_panel_shoots_only_its_outline(tmp_path, visibility):
     print(f"panel light, 63 voxels, {visibility}: {received:.4f} W against {exact:.4f} ({received / exact:.4f})")
     assert light.sum() >= 32
     # an inside that is gathered: light voxels with no open side (measured 35, and 28 on the outline)
-    sides = open_sides(g["voxels/ijk"][...], g["voxels/normal_int"][...], g["octree/children"][...],
-                       g.attrs["octree_depth"], light & (g["voxels/crease"][...] == 0))
+    sides = open_sides(g[schema.VOXELS_IJK.name][...], g[schema.VOXELS_NORMAL_INT.name][...],
+                       g[schema.OCTREE_CHILDREN.name][...],
+                       g.attrs["octree_depth"], light & (g[schema.VOXELS_CREASE.name][...] == 0))
     assert (sides[light] == 0).sum() >= 10 and (sides[light] != 0).sum() >= 10
     assert received == pytest.approx(exact, rel=0.04)
 
@@ -244,8 +246,8 @@ def test_a_small_light_does_not_light_what_lies_behind_it(tmp_path):
             "white": {"reflectance": [0.7] * 3}}
     _, g, _ = job(tmp_path, objects, mats, resolution=16, radius=12)
     names = g.attrs["material_names"]
-    mat = g["voxels/material"][...]
-    b = g["radiosity/B"][...]
+    mat = g[schema.VOXELS_MATERIAL.name][...]
+    b = g[schema.RADIOSITY_B.name][...]
     assert b[mat == names.index("white")].max() == 0.0
     assert b[mat == names.index("light")].min() > 0
 
@@ -266,7 +268,7 @@ def test_shot_light_resumes_exactly(tmp_path, visibility):
     resumed, g, _ = job(tmp_path, objects, mats, resolution=16, radius=12, visibility=visibility, name="stopped")
     clean, g_clean, _ = job(tmp_path, objects, mats, resolution=16, radius=12, visibility=visibility, name="clean")
     assert resumed.converged and resumed.iterations == clean.iterations > 1
-    assert np.array_equal(g["radiosity/B"][...], g_clean["radiosity/B"][...])
+    assert np.array_equal(g[schema.RADIOSITY_B.name][...], g_clean[schema.RADIOSITY_B.name][...])
 
 
 def test_dynamic_range_of_two_lights(tmp_path):
@@ -279,7 +281,7 @@ def test_dynamic_range_of_two_lights(tmp_path):
     # the green channel carries only a 1.0 W/m^2 light: same geometry, scaled 1e-6
     dim = {"wall": base["wall"], "lamp": {"reflectance": [0.0, 0.0, 0.0], "exitance": [1e6, 1.0, 1e6]}}
     _, g_both, _ = job(tmp_path, objects, dim, name="both")
-    bb = g_both["radiosity/B"][...].astype(np.float64)
+    bb = g_both[schema.RADIOSITY_B.name][...].astype(np.float64)
     # linearity: green = red * 1e-6 everywhere, to float32 precision of the stored result
     assert np.allclose(bb[:, 1], bb[:, 0] * 1e-6, rtol=1e-5, atol=0)
 
@@ -294,7 +296,7 @@ def test_inconsistent_winding_is_repaired_with_a_warning(tmp_path):
     mats = {"wall": {"reflectance": [0.5, 0.5, 0.5], "exitance": [1.0, 1.0, 1.0]}}
     with pytest.warns(UserWarning, match=r"room.obj: 3 of 12 faces were wound against"):
         _, g, _ = job(tmp_path, [{"mesh": str(tmp_path / "room.obj"), "material": "wall"}], mats)
-    b = g["radiosity/B"][...]
+    b = g[schema.RADIOSITY_B.name][...]
     assert np.abs(b / 2.0 - 1).max() < 5e-3  # the furnace holds: every face faces inward again
 
 
@@ -308,8 +310,8 @@ def test_touching_boxes_in_a_closed_room(tmp_path, visibility):
     objects = [{"mesh": p, "material": "wall"} for p in (room, a, b)]
     _, g, _ = job(tmp_path, objects, mats, resolution=40, radius=10, visibility=visibility)
     hits = visibility_rows(g)
-    b_ = g["radiosity/B"][...].astype(np.float64)
-    pos = g["voxels/position"][...]
+    b_ = g[schema.RADIOSITY_B.name][...].astype(np.float64)
+    pos = g[schema.VOXELS_POSITION.name][...]
     h = float(g.attrs["voxel_size"])
     # hidden surfaces: the floor under a box (it shares its voxels with the box's bottom
     # face, opposite normals) and the faces where the boxes touch, at x = 0.9
@@ -319,7 +321,7 @@ def test_touching_boxes_in_a_closed_room(tmp_path, visibility):
     )
     seam = (np.abs(pos[:, 0] - 0.9) < h) & (pos[:, 1] < 0.3) & (pos[:, 2] > 0.4 - h) & (pos[:, 2] < 0.8 + h)
     hidden = under | seam
-    buried = g["visibility/buried"][...].astype(bool)
+    buried = g[schema.VISIBILITY_BURIED.name][...].astype(bool)
     # workers.buried: only hidden voxels are buried, and nearly all of them (measured
     # 223 and 222 of 238, walk and parallel)
     assert not (buried & ~hidden).any()
@@ -353,11 +355,11 @@ def test_floor_under_a_block_is_buried_and_dark(tmp_path, visibility):
     objects = [{"mesh": room, "material": "wall"}, {"mesh": block, "material": "wall"},
                {"mesh": light, "material": "lamp"}]
     _, g, _ = job(tmp_path, objects, mats, resolution=32, radius=8, visibility=visibility)
-    b_ = g["radiosity/B"][...].astype(np.float64).sum(axis=1)
-    pos = g["voxels/position"][...]
-    nrm = g["voxels/normal"][...]
+    b_ = g[schema.RADIOSITY_B.name][...].astype(np.float64).sum(axis=1)
+    pos = g[schema.VOXELS_POSITION.name][...]
+    nrm = g[schema.VOXELS_NORMAL.name][...]
     h = float(g.attrs["voxel_size"])
-    buried = g["visibility/buried"][...].astype(bool)
+    buried = g[schema.VISIBILITY_BURIED.name][...].astype(bool)
     floor = (pos[:, 1] < h) & (nrm[:, 1] > 0.9)
     inside = (np.abs(pos[:, 0] - 1.0) < 0.4 - h) & (np.abs(pos[:, 2] - 1.0) < 0.4 - h)
     outside = (np.abs(pos[:, 0] - 1.0) > 0.4 + h) | (np.abs(pos[:, 2] - 1.0) > 0.4 + h)
@@ -415,9 +417,9 @@ def test_one_voxel_thick_double_sided_wall_does_not_leak(tmp_path, visibility):
     h = 2.0 / 80  # the grid's voxel at resolution 80 over the room's 2 units
     g = split_room_job(tmp_path, h, visibility)
     assert g.attrs["voxel_size"] == pytest.approx(h)
-    pos = g["voxels/position"][...]
-    normal = g["voxels/normal"][...]
-    b = g["radiosity/B"][...]
+    pos = g[schema.VOXELS_POSITION.name][...]
+    normal = g[schema.VOXELS_NORMAL.name][...]
+    b = g[schema.RADIOSITY_B.name][...]
     # the wall's two faces: a lit layer facing -x, a dark one facing +x (away from the
     # room's walls, floor and ceiling, whose voxels meet them at the wall's rim)
     inner = (pos[:, 1] > 2 * h) & (pos[:, 1] < 1 - 2 * h) & (pos[:, 2] > 2 * h) & (pos[:, 2] < 1 - 2 * h)
@@ -436,8 +438,8 @@ def test_one_voxel_thick_double_sided_wall_does_not_leak(tmp_path, visibility):
 def test_thin_double_sided_wall_does_not_leak(tmp_path):
     # a wall half a voxel thick (0.0125, voxel 0.025) between a lit half and a dark half
     g = split_room_job(tmp_path, 0.0125, "walk")
-    pos = g["voxels/position"][...]
-    b = g["radiosity/B"][...]
+    pos = g[schema.VOXELS_POSITION.name][...]
+    b = g[schema.RADIOSITY_B.name][...]
     dark = pos[:, 0] > 1.05
     assert b[dark].max() == 0.0
 
@@ -470,7 +472,7 @@ def test_box_of_six_separate_faces_is_a_sane_furnace(tmp_path, visibility):
     rows = visibility_rows(g)
     lines = int((rows >= -1).sum())  # hits and misses; padding is below -1
     lost = int((rows == -1).sum())
-    b = g["radiosity/B"][...].astype(np.float64) / 10.0
+    b = g[schema.RADIOSITY_B.name][...].astype(np.float64) / 10.0
     print(f"split box, {visibility}: {lost} of {lines} lines miss, B / exact in [{b.min():.4f}, {b.max():.4f}]")
     assert result.converged and np.isfinite(b).all()
     assert b.max() < 1 + 1e-3 and b.min() > 0.94
@@ -498,7 +500,7 @@ def test_anderson_mixing_furnace(furnace_dir, tmp_path, visibility, method):
     mats = {"wall": {"reflectance": [rho, rho / 2, rho], "exitance": [1.0, 2.0, 0.0]}}
     result, g, history = job(tmp_path, [{"mesh": str(furnace_dir / "box.obj"), "material": "wall"}], mats,
                              visibility=visibility, method=method, anderson=3)
-    b = g["radiosity/B"][...].astype(np.float64)
+    b = g[schema.RADIOSITY_B.name][...].astype(np.float64)
     exact = np.array([1.0, 2.0, 0.0]) / (1 - np.array([rho, rho / 2, rho]))
     assert np.isfinite(b).all() and (b[:, 2] == 0).all()
     assert np.abs(b[:, :2] / exact[:2] - 1).max() < 5e-3

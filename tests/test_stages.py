@@ -1,10 +1,11 @@
-"""Pieces of the stages that are numeric glue rather than kernels."""
+"""Numeric pieces of the stages that are not kernels: emission weights, rims, crease normals, shards."""
 
 import numpy as np
 import pytest
 import trimesh
 
-from pipeline.stages import emission_weights, emitter_rims, shard_ranges
+from pipeline.stages.visibility import shard_ranges
+from workers.emission import emission_weights, emitter_rims
 from workers.grid import grid_for_bounds
 from workers.voxelize import voxelize
 
@@ -19,7 +20,7 @@ def voxel_power(tris, normal, grid):
     material, rim, rim_area = emitter_rims(grid.to_grid(tris), np.zeros(len(tris), np.int32), np.ones((1, 3)), ijk,
                                            material, vnormal, grid.dims)
     weight = emission_weights(vnormal, covered, share, np.zeros(len(ijk), np.int8), material, np.array([area]), grid.h,
-                              rim, rim_area)
+                              rim=rim, rim_area=rim_area)
     column = grid.h**2 / np.abs(vnormal.astype(np.float64)).max(axis=1)
     return (weight * column).sum(), weight, centred
 
@@ -71,7 +72,7 @@ def test_light_in_a_ceiling_keeps_its_power_wherever_it_sits():
         material, rim, rim_area = emitter_rims(grid.to_grid(tris), tmat, exitance, ijk, material, vnormal, grid.dims)
         mesh_area = np.array([29.9 * 29.4 - w * h, w * h])
         weight = emission_weights(vnormal, covered, share, np.zeros(len(ijk), np.int8), material, mesh_area, grid.h,
-                                  rim, rim_area)
+                                  rim=rim, rim_area=rim_area)
         assert weight[material == 1].sum() == pytest.approx(w * h, rel=1e-6)
         # the light claims the ceiling's voxels along its rim: exactly the columns it overlaps
         cols = {(int(a), int(b)) for a, b, _ in ijk[material == 1]}
@@ -129,9 +130,9 @@ def test_crease_normals_are_the_mean_normal_of_the_surface_in_the_cube():
 def test_block_edge_voxels_point_the_way_their_surface_does():
     # A block whose top sits 0.1 voxel into a layer: the voxels of that layer along its
     # side hold 0.1 voxel^2 of side per voxel^2 of top at most.  Their normals follow the
-    # areas in the cube (pipeline.stages.crease_voxel_normals), not the voxelizer's count
+    # areas in the cube (workers.emission.crease_voxel_normals), not the voxelizer's count
     # of samples, which gave the top and the side equal say.
-    from pipeline.stages import CREASE_COS, crease_voxel_normals
+    from workers.emission import CREASE_COS, crease_voxel_normals
 
     grid = grid_for_bounds(np.zeros(3), np.array([1.0, 1.0, 1.0]), 20)
     # (no face on a grid plane, where the cubes on both sides would claim it)
@@ -164,7 +165,7 @@ def test_a_crease_between_two_materials_takes_both_surfaces():
     # edge through the centres of the voxels (1, 1, k).  The edge voxel is the floor's, but
     # its normal comes from both surfaces in its cube (0.5 voxel^2 each): from the floor
     # alone it lay in the wall's plane, and lines ran along the floor out through the wall.
-    from pipeline.stages import crease_voxel_normals
+    from workers.emission import crease_voxel_normals
 
     def quad(a, b, c, d):
         return [np.array([a, b, c], float), np.array([a, c, d], float)]

@@ -193,7 +193,7 @@ def crease_normals(tri, ijk, select, dims):
 
     Every triangle counts, whatever its material: the normal decides the
     voxel's hemisphere and its tangent-plane tests, so it must see every
-    surface the cube holds (``pipeline.stages.crease_voxel_normals``).
+    surface the cube holds (``workers.emission.crease_voxel_normals``).
 
     The voxelizer blends the faces that meet in a voxel in the proportion of
     their pixel-centre samples (or of their edge samples, when no pixel

@@ -10,7 +10,7 @@ outline of a surface (a floating panel's edge), and all over a surface
 smaller than a voxel, the side faces show too.  An emitter there gave its
 receivers light through cube faces it does not have: a 0.3 x 0.2 light in one
 0.5 voxel gave the floor below 1.83 times its power, though the voxel emits
-exactly the light's power (``pipeline.stages.emission_weights``).  Such
+exactly the light's power (``workers.emission.emission_weights``).  Such
 voxels shoot their light instead of being gathered (``workers.shoot``).
 
 A side is *open* where the surface does not go on across it: for each axis
