@@ -236,6 +236,25 @@ def test_submit_detaches_and_status_follows(tmp_path):
     assert (job / "images" / "front.exr").is_file()
 
 
+@pytest.mark.parametrize("args", [["submit", "CONFIG", "--out", "JOB"], ["resume", "JOB", "--detach"]])
+def test_detached_command_keeps_the_options(tmp_path, monkeypatch, args):
+    # submit and resume --detach build their command line in one place: both pass --workers and --scheduler on
+    from click.testing import CliRunner
+
+    from pipeline import cli
+
+    cfg, job = cornell_config(tmp_path), tmp_path / "job"
+    job.mkdir()
+    seen = []
+    monkeypatch.setattr(cli, "_detach", lambda cmd, out: seen.append(cmd))
+    argv = [{"CONFIG": str(cfg), "JOB": str(job)}.get(a, a) for a in args] + ["--workers", "3", "--scheduler", "tcp://x:1"]
+    result = CliRunner().invoke(cli.main, argv)
+    assert result.exit_code == 0, result.output
+    (cmd,) = seen
+    assert cmd[cmd.index("--workers") + 1] == "3" and cmd[cmd.index("--scheduler") + 1] == "tcp://x:1"
+    assert cmd[3] == {"submit": "run", "resume": "resume"}[args[0]] and str(job.resolve()) in cmd
+
+
 def test_kill_during_propagation_then_resume(tmp_path):
     cfg = cornell_config(tmp_path, "jacobi.toml").read_text().replace('"gauss-seidel"', '"jacobi"').replace("1e-4", "1e-9")
     path = tmp_path / "jacobi.toml"
