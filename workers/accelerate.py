@@ -20,6 +20,10 @@ is untouched, so the answer does not change, only the number of sweeps (a
 closed furnace with rho = 0.999 needs about 5000 plain sweeps and 2 with this).
 The upper side bounds the remaining error, much more tightly than the
 contraction factor alone wherever the slow modes are not excited.
+
+The propagation loop (``pipeline.stages.propagation.iterate``) takes one of
+two accelerators with the same protocol: :class:`Extrapolation` (the ratio
+bounds, and the jump when ``extrapolate`` is on) or :class:`AndersonMixing`.
 """
 
 from typing import NamedTuple
