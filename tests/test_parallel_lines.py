@@ -22,6 +22,7 @@ from workers.parallel_lines import (
     voxel_major,
 )
 from workers.buried import back_weight_rows
+from workers.bundles import Chunk, DirectionPairs, DirectionWeights, Gathered, Octree, RowScratch, SweepTerms, Voxels
 from workers.propagate import direction_weights, finish_jacobi, gather_chunk, jacobi_rows, pair_weights, weight_scales
 from workers.sphere import discrete_sphere
 from workers.visibility import front_counts
@@ -49,8 +50,9 @@ def trace_all(ijk, nq, crease, dims, offsets, threads=2):
     depth = depth_for(dims)
     children = build_octree(ijk, depth)
     pairs = direction_pairs(offsets)
-    entries, counts = trace_pairs(*neighbour_lists(children, depth, dims, ijk, nq), dims, ijk, nq, crease, offsets, pairs,
-                                  0, len(pairs), *axis_layouts(ijk, dims), threads)
+    vox = Voxels(ijk, nq, crease)
+    entries, counts = trace_pairs(neighbour_lists(Octree(children, depth, dims), vox), dims, vox,
+                                  DirectionPairs(offsets, pairs), 0, len(pairs), axis_layouts(ijk, dims), threads)
     assert entries.shape == (len(pairs), len(ijk))
     entries = with_ends(entries, counts)
     # each pair's stream holds I(x, v) for v . n_x > 0 and I(x, -v) for v . n_x < 0, in id order
@@ -99,8 +101,9 @@ def test_lines_partition_the_grid_and_every_prefix_is_6_connected(radius):
     for i, _ in direction_pairs(offsets):
         v = offsets[i].astype(np.int64)
         A, B, C, a, b, c, sB, sC = line_frame(*v)
-        link_lines(v[0], v[1], v[2], dims, *(x[A] for x in layout), last, nxt, prv)
-        rem = np.array([remainders(*p, A, B, C, a, b, c, sB, sC) for p in ijk.astype(np.int64).tolist()])
+        link_lines(tuple(v), dims, layout, last, nxt, prv)
+        frame = line_frame(*v)
+        rem = np.array([remainders(tuple(p), frame) for p in ijk.astype(np.int64).tolist()])
         assert (rem >= 0).all() and (rem[:, 0] < a + b).all() and (rem[:, 1] < a + c).all()
         assert (prv[nxt[nxt >= 0]] == np.flatnonzero(nxt >= 0)).all()  # links are mutual
         starts = np.flatnonzero(prv < 0)
@@ -182,9 +185,9 @@ def test_thread_count_and_narrow_inputs_do_not_change_the_store():
     dims = np.array(ids.shape, np.int64)
     pairs = direction_pairs(offsets)
     children = build_octree(ijk, depth_for(dims))
-    narrow, counts = trace_pairs(*neighbour_lists(children, depth_for(dims), dims, ijk, nq), dims,
-                                 ijk.astype(np.int16), nq.astype(np.int16), crease, offsets, pairs, 0, len(pairs),
-                                 *axis_layouts(ijk, dims), 2)
+    nb = neighbour_lists(Octree(children, depth_for(dims), dims), Voxels(ijk, nq, crease))
+    narrow, counts = trace_pairs(nb, dims, Voxels(ijk.astype(np.int16), nq.astype(np.int16), crease),
+                                 DirectionPairs(offsets, pairs), 0, len(pairs), axis_layouts(ijk, dims), 2)
     assert np.array_equal(one, with_ends(narrow, counts))
 
 
@@ -216,9 +219,10 @@ def test_parallel_pass_is_integer_only():
     offsets, _ = discrete_sphere(2)
     pairs = direction_pairs(offsets)
     children = build_octree(ijk, 3)
-    nb = neighbour_lists(children, 3, dims, ijk, nq)
+    vox = Voxels(ijk, nq, crease)
+    nb = neighbour_lists(Octree(children, 3, dims), vox)
     for fn, args in (
-        (trace_pairs, (*nb, dims, ijk, nq, crease, offsets, pairs, 0, len(pairs), *layout, 1)),
+        (trace_pairs, (nb, dims, vox, DirectionPairs(offsets, pairs), 0, len(pairs), layout, 1)),
     ):
         fresh = numba.njit(fn.py_func)
         fresh(*args)
@@ -258,7 +262,9 @@ def test_chunk_gather_equals_the_row_sweep():
     buried = np.where(rng.random(n) < 0.3, rng.integers(1, 3, n), 0).astype(np.int8)
     back_rows = back_weight_rows(rows, 0, nq, offsets, solid)
     want = np.empty_like(b)
-    jacobi_rows(rows, 0, nq, ijk, offsets, wdir, scale, emit, rho, background, buried, b, want)
+    vox = Voxels(ijk, nq, crease)
+    terms = SweepTerms(scale, emit, rho, background, buried)
+    jacobi_rows(rows, 0, vox, DirectionWeights(offsets, wdir), terms, b, want)
     backs = []
     for chunk in (37, 1 << 20):
         # two shards of pairs, as the stage stores them, each gathered chunk by chunk
@@ -266,13 +272,15 @@ def test_chunk_gather_equals_the_row_sweep():
         own = np.zeros((2, n))
         half = len(pairs) // 2
         for t, (p0, p1) in enumerate(((0, half), (half, len(pairs)))):
-            stored, heads, shard_back = voxel_major(entries[p0:p1], nq, offsets, pairs, p0, p1, chunk, 2, solid)
+            stored, heads, shard_back = voxel_major(entries[p0:p1], nq, DirectionPairs(offsets, pairs), p0, p1, chunk,
+                                                    2, solid)
             backs.append(shard_back)
-            vv, ww = pair_weights(pairs, p0, p1, offsets, wdir)
+            weights = pair_weights(pairs, p0, p1, offsets, wdir)
             for k in range(len(heads)):
                 part = stored[k * chunk : (k + 1) * chunk]
-                gather_chunk(part, len(part), heads[k, 0], heads[k, 1], vv, ww, nq, ijk, b, background, buried, acc[t],
-                             own[t], np.empty(len(vv)), np.empty(len(vv), np.int64))
+                scratch = RowScratch(np.empty(len(weights.v)), np.empty(len(weights.v), np.int64))
+                gather_chunk(Chunk(part, len(part), heads[k, 0], heads[k, 1]), weights, vox, b, background, buried,
+                             Gathered(acc[t], own[t]), scratch)
         got_b = np.empty_like(b)
         finish_jacobi(acc, own, emit, rho, scale, got_b)
         assert np.allclose(got_b, want, rtol=1e-12, atol=1e-12), chunk
@@ -294,8 +302,8 @@ def test_voxel_major_is_each_voxels_row_in_pair_order():
     pairs, counts, entries, got = trace_all(ijk, nq, crease, ids.shape, offsets)
     total = counts.sum()
     chunk = 53
-    stored, heads, back = voxel_major(entries, nq, offsets, pairs, 0, len(pairs), chunk, 3, solid)
-    one = voxel_major(entries, nq, offsets, pairs, 0, len(pairs), chunk, 1, solid)
+    stored, heads, back = voxel_major(entries, nq, DirectionPairs(offsets, pairs), 0, len(pairs), chunk, 3, solid)
+    one = voxel_major(entries, nq, DirectionPairs(offsets, pairs), 0, len(pairs), chunk, 1, solid)
     # whatever the thread count, bit for bit
     assert np.array_equal(one[0], stored) and np.array_equal(one[1], heads) and np.array_equal(one[2], back)
     # restated: walk the voxels, and for each the pairs in order, taking the

@@ -5,6 +5,7 @@ import pytest
 
 from tests import naive
 from tests.test_lines import box_shell, random_scene
+from workers.bundles import DirectionWeights, Octree, SweepTerms, Voxels
 from workers.octree import build_octree, depth_for
 from workers.propagate import direction_weights, gauss_seidel_rows, jacobi_rows, weight_scales
 from workers.sphere import discrete_sphere
@@ -18,7 +19,7 @@ def traced(ijk, nq, dims, radius, crease=None):
     offsets, solid = discrete_sphere(radius)
     width = int(front_counts(nq, offsets).max())
     crease = np.zeros(len(ijk), np.int8) if crease is None else crease
-    hits = trace_rows(children, depth, dims, ijk, nq, crease, offsets, 0, len(ijk), width)
+    hits = trace_rows(Octree(children, depth, dims), Voxels(ijk, nq, crease), offsets, 0, len(ijk), width)
     return hits, offsets, solid
 
 
@@ -31,14 +32,17 @@ def solve(hits, nq, offsets, solid, emit, rho, sweeps, method, normalize=True, c
     bg = np.asarray(background, np.float64)
     b = emit.copy()
     chunk = chunk or len(hits)
+    vox = Voxels(ijk, nq, np.zeros(len(nq), np.int8))
+    dirs = DirectionWeights(offsets, wdir)
+    terms = SweepTerms(scale, emit, rho, bg, buried)
     for _ in range(sweeps):
         new = b if method == "gauss-seidel" else np.empty_like(b)
         for r0 in range(0, len(hits), chunk):
             rows = np.ascontiguousarray(hits[r0 : r0 + chunk])
             if method == "gauss-seidel":
-                gauss_seidel_rows(rows, r0, nq, ijk, offsets, wdir, scale, emit, rho, bg, buried, b)
+                gauss_seidel_rows(rows, r0, vox, dirs, terms, b)
             else:
-                jacobi_rows(rows, r0, nq, ijk, offsets, wdir, scale, emit, rho, bg, buried, b, new)
+                jacobi_rows(rows, r0, vox, dirs, terms, b, new)
         b = new
     return b
 

@@ -16,6 +16,7 @@ import numpy as np
 import pytest
 
 from pipeline.images import read_exr, tonemap, write_exr, write_png
+from workers.bundles import Octree
 from workers.octree import build_octree, depth_for, morton_order
 from workers.render import camera_rays, hit_ids, render
 
@@ -154,7 +155,7 @@ def test_rays_missing_the_grid_get_background():
     ijk, children = _octree([(1, 1, 1), (2, 2, 2)])
     o, d = camera_rays((10.0, 10.0, -10.0), (10.0, 10.0, 0.0), (0, 1, 0), 10.0, 8, 8)  # looks beside the grid
     assert np.all(hit_ids(children, depth_for((4, 4, 4)), (4, 4, 4), (0, 0, 0), 1.0, o, d) == -1)
-    img = render(children, depth_for((4, 4, 4)), (4, 4, 4), (0, 0, 0), 1.0,
+    img = render(Octree(children, depth_for((4, 4, 4)), (4, 4, 4)), (0, 0, 0), 1.0,
                  np.ones((2, 3), np.float32), np.ones((2, 3), np.float32) / np.sqrt(3), o, d, background=(1, 2, 3))
     assert img.dtype == np.float32 and img.shape == (8, 8, 3)
     np.testing.assert_array_equal(img, np.broadcast_to([1, 2, 3], img.shape))
@@ -188,7 +189,8 @@ def test_uniform_box_renders_constant():
     eye = origin + h * np.array([9.3, 10.1, 8.7])
     for target, up in [((1, 0, 0), (0, 1, 0)), ((0, 0, -1), (0, 1, 0)), ((0.3, -1, 0.2), (1, 0, 0))]:
         o, d = camera_rays(eye, eye + np.array(target, float), up, 120.0, 48, 40)
-        img = render(children, depth_for(dims), dims, origin, h, radiance, normals, o, d, background=(-1, -1, -1))
+        img = render(Octree(children, depth_for(dims), dims), origin, h, radiance, normals, o, d,
+                     background=(-1, -1, -1))
         np.testing.assert_allclose(img, np.broadcast_to(radiance[0], img.shape), rtol=1e-5, atol=1e-6)
 
 
@@ -211,7 +213,7 @@ def test_shading_is_smooth_on_a_wall_and_sharp_at_a_corner():
     xs = np.linspace(0.6, 9.4, 200)
     d = np.tile([0.0, 0.0, -1.0], (1, len(xs), 1))
     img = np.concatenate([
-        render(children, depth_for(dims), dims, (0, 0, 0), 1.0, rad, nrm, (x, 6.3, 11.5), d[:, :1])
+        render(Octree(children, depth_for(dims), dims), (0, 0, 0), 1.0, rad, nrm, (x, 6.3, 11.5), d[:, :1])
         for x in xs
     ], axis=1)[0, :, 0]
     assert np.all(np.diff(img) >= -1e-5)  # the ramp stays monotone, no bright wall bleeding in

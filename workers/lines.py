@@ -58,7 +58,7 @@ def quantize_normals(normal):
 
 
 @kernel(inline="always")
-def _exit_axis(x0, x1, x2, v0, v1, v2, h0, h1, h2):
+def _exit_axis(v0, v1, v2, h0, h1, h2):
     # Axis whose bounding plane the line crosses first.  h_a is the signed
     # distance (in voxels, >= 0) from the start voxel to the last voxel of the
     # current cube along a, in the direction of v_a.  t_a = (2 h_a + 1) / 2|v_a|.
@@ -98,11 +98,15 @@ def _coord_at(xb, vb, num, den, b, a):
 
 
 @kernel(inline="always")
-def _blocking_neighbour(children, depth, dims, nq, x, x0, x1, x2, v0, v1, v2):
+def _blocking_neighbour(octree, nq, x, cell, v):
     # The face that blocks a line leaving x backwards is one of x's
     # neighbours: the occupied 26-neighbour that faces the line most squarely
     # (smallest v . n_y < 0, first in scan order on ties), among those x does
-    # not lie behind ((y - x) . n_y <= 0); x itself if none.
+    # not lie behind ((y - x) . n_y <= 0); x itself if none.  cell: x's
+    # cell, v: the direction, 3-tuples of int64.
+    children, depth, dims = octree
+    x0, x1, x2 = cell
+    v0, v1, v2 = v
     best = x
     best_dot = np.int64(0)
     for d0 in range(-1, 2):
@@ -126,21 +130,28 @@ def _blocking_neighbour(children, depth, dims, nq, x, x0, x1, x2, v0, v1, v2):
 
 
 @kernel(inline="always")
-def voxel_at(x, ijk, nq):
-    """``(x0, x1, x2, n0, n1, n2)`` int64: voxel x's cell and integer normal, where its lines start."""
+def voxel_at(x, vox):
+    """``(x0, x1, x2, n0, n1, n2)`` int64: voxel x's cell and integer normal (``vox``: Voxels), where its lines start."""
+    ijk, nq = vox.ijk, vox.nq
     ix = index(x)  # x >= 0: unsigned, no negative-index fix-up (workers.jit.index)
     return (np.int64(ijk[ix, 0]), np.int64(ijk[ix, 1]), np.int64(ijk[ix, 2]),
             np.int64(nq[ix, 0]), np.int64(nq[ix, 1]), np.int64(nq[ix, 2]))
 
 
 @kernel(inline="always")
-def own_surface(y, v0, v1, v2, n0, n1, n2, x0, x1, x2, ijk, nq):
-    """True when a line from x (centre x0..x2, integer normal n0..n2) along v passes through voxel y.
+def own_surface(y, v, normal, cell, vox):
+    """True when a line from x (centre ``cell``, integer normal ``normal``) along v passes through voxel y.
 
-    The own-surface rule of the module docstring: the line is leaving y's
+    ``v``, ``normal``, ``cell``: 3-tuples of int64; ``vox``: the Voxels
+    (``workers.bundles``).  The own-surface rule of the module docstring: the
+    line is leaving y's
     surface, y's normal is within 60 degrees of x's, and y's centre is less
     than 1.5 voxels above x's tangent plane.  Shared with the parallel lines.
     """
+    ijk, nq = vox.ijk, vox.nq
+    v0, v1, v2 = v
+    n0, n1, n2 = normal
+    x0, x1, x2 = cell
     iy = index(y)  # y >= 0: unsigned, no negative-index fix-up (workers.jit.index)
     leaving = v0 * nq[iy, 0] + v1 * nq[iy, 1] + v2 * nq[iy, 2] > 0
     same = n0 * nq[iy, 0] + n1 * nq[iy, 1] + n2 * nq[iy, 2] >= _SAME_SURFACE_DOT
@@ -149,17 +160,21 @@ def own_surface(y, v0, v1, v2, n0, n1, n2, x0, x1, x2, ijk, nq):
 
 
 @kernel(inline="always")
-def into_solid(x, y, v0, v1, v2, a0, a1, a2, ijk, nq):
+def into_solid(x, y, v, anchor, vox):
     """The hit of a line from x that meets voxel y: x where it went straight into a solid, else y.
 
     A line that meets y from behind (``v . n_y > 0``) next to its *anchor*
-    (cell a0..a2: x, or the last voxel of x's own surface it passed; within
-    one cell, 26-neighbours) has gone straight into a solid that x's surface
+    (``anchor``, a cell as a 3-tuple of int64: x, or the last voxel of x's own
+    surface it passed; within one cell, 26-neighbours) has gone straight into
+    a solid that x's surface
     touches: a wall one voxel thick, seen from the floor voxel at its foot,
     meets its far face's voxel through the edge between them, or through the
     row of floor voxels along its foot.  What the line sees is x's own side of
     that solid, so x.  Shared with the parallel lines.
     """
+    ijk, nq = vox.ijk, vox.nq
+    v0, v1, v2 = v
+    a0, a1, a2 = anchor
     iy = index(y)
     if (abs(np.int64(ijk[iy, 0]) - a0) <= 1 and abs(np.int64(ijk[iy, 1]) - a1) <= 1
             and abs(np.int64(ijk[iy, 2]) - a2) <= 1
@@ -168,11 +183,10 @@ def into_solid(x, y, v0, v1, v2, a0, a1, a2, ijk, nq):
     return y
 
 
-# Not inlined into its callers: the walk's parallel loop around an inlined
-# first_hit took 27 s to compile against 9 s (first call, empty NUMBA_CACHE_DIR),
-# and ran no faster (6000 voxels x 978 directions: 2.9-3.4 s either way).
+# Not inlined into its callers: inlined into the walk's parallel loop it
+# compiles several times slower and runs no faster.
 @kernel
-def first_hit(children, depth, dims, ijk, nq, crease, x, v0, v1, v2):
+def first_hit(octree, vox, x, v):
     """I(x, v): id of the first voxel met by the discrete line from voxel ``x`` along ``v``.
 
     A line whose first step out of x lands in empty space behind x's tangent
@@ -182,18 +196,19 @@ def first_hit(children, depth, dims, ijk, nq, crease, x, v0, v1, v2):
 
     Parameters
     ----------
-    children, depth : octree (see ``workers.octree``)
-    dims : (3,) int64 grid shape; leaving ``[0, dims)`` is a miss
-    ijk : (N, 3) int32 voxel coordinates, nq : (N, 3) int32 integer normals
-    crease : (N,) int8, 1 for a voxel on a crease (its faces point different ways)
+    octree : Octree (``workers.bundles``); leaving ``[0, dims)`` is a miss
+    vox : Voxels, ijk and nq (N, 3) int32, crease (N,) int8
     x : int, id of the start voxel
-    v0, v1, v2 : int, direction (a voxel of the discrete sphere)
+    v : (v0, v1, v2) int64, direction (a voxel of the discrete sphere)
 
     Returns
     -------
     int : voxel id, or MISS.
     """
-    x0, x1, x2, n0, n1, n2 = voxel_at(x, ijk, nq)
+    children, depth, dims = octree
+    ijk, nq, crease = vox
+    v0, v1, v2 = v
+    x0, x1, x2, n0, n1, n2 = voxel_at(x, vox)
     m0 = x0
     m1 = x1
     m2 = x2
@@ -213,16 +228,16 @@ def first_hit(children, depth, dims, ijk, nq, crease, x, v0, v1, v2):
             # just under the staircase, slightly behind the tangent plane).
             behind = 2 * ((m0 - x0) * n0 + (m1 - x1) * n1 + (m2 - x2) * n2)
             if leaf == EMPTY and behind < (0 if crease[x] else -NORMAL_SCALE):
-                return _blocking_neighbour(children, depth, dims, nq, x, x0, x1, x2, v0, v1, v2)
+                return _blocking_neighbour(octree, nq, x, (x0, x1, x2), v)
         if leaf != EMPTY and leaf != x:
-            if not own_surface(leaf, v0, v1, v2, n0, n1, n2, x0, x1, x2, ijk, nq):
-                return into_solid(x, leaf, v0, v1, v2, a0, a1, a2, ijk, nq)
+            if not own_surface(leaf, v, (n0, n1, n2), (x0, x1, x2), vox):
+                return into_solid(x, leaf, v, (a0, a1, a2), vox)
             a0, a1, a2 = np.int64(ijk[leaf, 0]), np.int64(ijk[leaf, 1]), np.int64(ijk[leaf, 2])
         # distance, along v, from the start to the far side of the current cube
         h0 = (l0 + size - 1 - x0) if v0 > 0 else (x0 - l0)
         h1 = (l1 + size - 1 - x1) if v1 > 0 else (x1 - l1)
         h2 = (l2 + size - 1 - x2) if v2 > 0 else (x2 - l2)
-        a, num, den = _exit_axis(x0, x1, x2, v0, v1, v2, h0, h1, h2)
+        a, num, den = _exit_axis(v0, v1, v2, h0, h1, h2)
         if a == 0:
             m0 = (l0 + size) if v0 > 0 else (l0 - 1)
             m1 = min(max(_coord_at(x1, v1, num, den, 1, 0), l1), l1 + size - 1)
@@ -265,7 +280,7 @@ def line_voxels(start, v, count):
         h0 = (m0 - x0) if v0 > 0 else (x0 - m0)
         h1 = (m1 - x1) if v1 > 0 else (x1 - m1)
         h2 = (m2 - x2) if v2 > 0 else (x2 - m2)
-        a, num, den = _exit_axis(x0, x1, x2, v0, v1, v2, h0, h1, h2)
+        a, num, den = _exit_axis(v0, v1, v2, h0, h1, h2)
         # a cube of one voxel: only the exit axis moves
         if a == 0:
             m0 += 1 if v0 > 0 else -1

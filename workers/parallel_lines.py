@@ -40,26 +40,26 @@ then turns the streams into the stored layout: for each voxel x in id
 order, its entries for the shard's pairs in pair order (the pairs with
 ``v . nq_x != 0``, the flags stripped), so a shard row is the walk's rows cut
 to the shard's directions.  Voxel-major because neighbouring directions of one
-voxel often see the very same voxel: lz4 finds those repeats (living room at
-scale 1/8, same job: 587 MB against 805 MB with one stream a pair stored
-after the other, and 775 MB with one stream a direction).  The propagation then reads a chunk as a run of
-whole or partial rows, gathered straight after decoding while it is in
-cache.  Ids, not deltas between consecutive hits: lz4 finds the repeats in
-ids better than in deltas (2.35x against 1.72x on the pair streams).
+voxel often see the very same voxel: lz4 finds those repeats, which one
+stream a pair (or a direction) stored after the other keeps apart.  The
+propagation then reads a chunk as a run of whole or partial rows, gathered
+straight after decoding while it is in cache.  Ids, not deltas between
+consecutive hits: lz4 finds the repeats in ids better than in deltas.
 """
 
 import numpy as np
 from numba import prange
 
 from workers.buried import back_weight, is_back
+from workers.bundles import AxisLayouts, LineFrame, Neighbours
 from workers.jit import index, kernel
 from workers.lines import MISS, NORMAL_SCALE, into_solid, own_surface, voxel_at
 from workers.octree import EMPTY, locate
 
 # Flag bit of a trace entry whose line meets its hit y from behind (v . n_y > 0,
 # ``workers.buried``).  The trace has just read n_y for the own-surface test;
-# without the flag, ``voxel_major`` read every hit's normal again, at random,
-# to sum the back-hit weights.  It strips the flag: stored rows hold plain ids.
+# with the flag, ``voxel_major`` need not read every hit's normal again, at
+# random, to sum the back-hit weights.  It strips the flag: stored rows hold plain ids.
 # Ids stay below it (the stage checks N < 2**30).
 BACK_SHIFT = 30
 BACK_HIT = 1 << BACK_SHIFT
@@ -101,13 +101,9 @@ def axis_layouts(ijk, dims):
 
     Returns
     -------
-    order : (3, N) int32, voxel ids in that order
-    row_start : (3, R + 1) int32, first position of each row (padded with N)
-    row_b : (3, R) int32, p_B of each row
-    slab_row : (3, max(dims) + 1) int32, first row of each slab p_A (all slabs, empty ones too)
-    order_c : (3, N) int16 (int32 for a grid side of 2**15 or more), p_C of
-        each voxel in that order: the linking pass reads it in a run instead
-        of ijk at random (the trace 7% faster at the paper's scale)
+    AxisLayouts (``workers.bundles``): order, row_start, row_b, slab_row and
+    order_c, p_C of each voxel in that order: the linking pass reads it in a
+    run instead of ijk at random.
     """
     ijk = np.asarray(ijk, np.int64)
     n = len(ijk)
@@ -139,7 +135,7 @@ def axis_layouts(ijk, dims):
     order_c = np.zeros(order.shape, np.int16 if max(dims) < 2**15 else np.int32)
     for a in range(3):
         order_c[a] = ijk[order[a], 2 if a < 2 else 1]  # C: the larger of the other two axes
-    return order, row_start, row_b, np.ascontiguousarray(slab_row), order_c
+    return AxisLayouts(order, row_start, row_b, np.ascontiguousarray(slab_row), order_c)
 
 
 @kernel(inline="always")
@@ -162,30 +158,35 @@ def _comp(v0, v1, v2, axis):
 
 @kernel(inline="always")
 def line_frame(v0, v1, v2):
-    """The frame of direction v's lines: axes ``A, B, C``, magnitudes ``a >= b, c`` and signs ``sB, sC``."""
+    """The frame of direction v's lines, a LineFrame (``workers.bundles``): axes, magnitudes and signs."""
     A, B, C = _frame(v0, v1, v2)
     a = np.int64(abs(_comp(v0, v1, v2, A)))
     b = np.int64(abs(_comp(v0, v1, v2, B)))
     c = np.int64(abs(_comp(v0, v1, v2, C)))
     sB = np.int64(1 if _comp(v0, v1, v2, B) >= 0 else -1)
     sC = np.int64(1 if _comp(v0, v1, v2, C) >= 0 else -1)
-    return A, B, C, a, b, c, sB, sC
+    return LineFrame(A, B, C, a, b, c, sB, sC)
 
 
 @kernel
-def link_lines(v0, v1, v2, dims, order, row_start, row_b, slab_row, order_c, last, nxt, prv):
+def link_lines(v, dims, layouts, last, nxt, prv):
     """Link every voxel to its neighbours on its line of direction v (one O(N) pass).
 
     Parameters
     ----------
-    v0, v1, v2 : int, the direction, positive on its dominant axis
+    v : (v0, v1, v2) int64, the direction, positive on its dominant axis
     dims : (3,) int64 grid shape
-    order, row_start, row_b, slab_row, order_c : the layout of the dominant
-        axis (see :func:`axis_layouts`)
+    layouts : AxisLayouts from :func:`axis_layouts` (the dominant axis's is read)
     last : (L,) int32 scratch, L >= (dims_A + dims_B + 2) * (dims_A + dims_C + 2)
     nxt, prv : (N,) int32, out: next / previous voxel on the line, -1 at its ends
     """
+    v0, v1, v2 = v
     A, B, C, a, b, c, sB, sC = line_frame(v0, v1, v2)
+    order = layouts.order[A]
+    row_start = layouts.row_start[A]
+    row_b = layouts.row_b[A]
+    slab_row = layouts.slab_row[A]
+    order_c = layouts.order_c[A]
     w1 = a + b
     w2 = a + c
     dA = dims[A]
@@ -260,15 +261,19 @@ def _next_slab_keys(key, rem, grow, width):
 
 
 @kernel(inline="always")
-def remainders(p0, p1, p2, A, B, C, a, b, c, sB, sC):
+def remainders(p, frame):
     """``r1, r2``: the remainders of cell p's two line keys (``0 <= r1 < a + b``, ``0 <= r2 < a + c``).
 
-    ``g1 = b u_A - a u_B = (a + b) k1 + r1``, ``g2 = c u_A - a u_C = (a + c)
-    k2 + r2`` (floor division), from which :func:`_next_code` walks the
-    line cell by cell.  Two divisions: only the walk near x needs them, and
-    about one entry in five walks (the linking pass kept them for every voxel,
-    a write at random per voxel and direction pair).
+    ``p``: the cell, a 3-tuple of int64; ``frame``: the LineFrame of the
+    direction.  ``g1 = b u_A - a u_B = (a + b) k1 + r1``, ``g2 = c u_A - a u_C
+    = (a + c) k2 + r2`` (floor division), from which :func:`_next_code` walks
+    the line cell by cell.  Computed here, by two divisions, rather than kept
+    by the linking pass: only the walk near x needs them, and few entries
+    walk, while keeping them would cost a write at random per voxel and
+    direction pair.
     """
+    p0, p1, p2 = p
+    A, B, C, a, b, c, sB, sC = frame
     pA = p0 if A == 0 else (p1 if A == 1 else p2)
     pB = p0 if B == 0 else (p1 if B == 1 else p2)
     pC = p0 if C == 0 else (p1 if C == 1 else p2)
@@ -309,10 +314,15 @@ def _move_rem(code, forward, r1, r2, a, b, c):
 
 
 @kernel(inline="always")
-def _resolve(x, forward, v0, v1, v2, link, ijk, nq, crease, nb_start, nb_ids, A, B, C, a, b, c, sB, sC):
-    # I(x, v) from the links of x's line (see the module docstring).
+def _resolve(x, forward, v, link, vox, nb, frame):
+    # I(x, v) from the links of x's line (see the module docstring); v: the
+    # direction, link: the next voxels along it, vox: Voxels, nb: Neighbours,
+    # frame: the LineFrame of the line family
+    ijk, nq, crease = vox
+    nb_start = nb.start
+    A, B, C, a, b, c, sB, sC = frame
     ix = index(x)
-    x0, x1, x2, n0, n1, n2 = voxel_at(x, ijk, nq)
+    x0, x1, x2, n0, n1, n2 = voxel_at(x, vox)
     y = link[ix]
     # Near x, walk the line cell by cell: a cell of a line can lie up to
     # about a voxel off the continuous line, so near a crease or a wall's edge
@@ -332,7 +342,7 @@ def _resolve(x, forward, v0, v1, v2, link, ijk, nq, crease, nb_start, nb_ids, A,
     threshold = r1 = r2 = nA = nB = nC = np.int64(0)
     if walk:
         threshold = np.int64(0 if crease[ix] else -NORMAL_SCALE)
-        r1, r2 = remainders(x0, x1, x2, A, B, C, a, b, c, sB, sC)
+        r1, r2 = remainders((x0, x1, x2), frame)
         # In the line's frame (u = s * p: A, B, C with v's signs), where a step
         # is +-1 on one axis (or +-(B - C)).  nA, nB, nC: x's normal in that frame.
         nA = n0 if A == 0 else (n1 if A == 1 else n2)
@@ -348,10 +358,9 @@ def _resolve(x, forward, v0, v1, v2, link, ijk, nq, crease, nb_start, nb_ids, A,
         # v . n on the way the walk goes).  ``depth`` bounds a (-D . n) over
         # the cells of the walk's first slab, where D_B only moves the walk's
         # way (e1 <= 0 forward, >= 0 backward), and ``deeper`` over all later
-        # slabs; a cell is behind where 2 a (D . n) < a threshold.  (Scratch
-        # counts, living room at scale 1: about two in five entries have neighbours listed, this
-        # test lets a little over half of those walk, and one walk in forty
-        # or fifty finds a blocker: the walk is the exception.)
+        # slabs; a cell is behind where 2 a (D . n) < a threshold.  Most
+        # entries have no neighbour listed or fail this test, and few walks
+        # find a blocker: the walk is the exception.
         vn = abs(a * nA + b * nB + c * nC)
         if forward:
             depth = -r1 * nB if nB < 0 else np.int64(0)
@@ -362,7 +371,7 @@ def _resolve(x, forward, v0, v1, v2, link, ijk, nq, crease, nb_start, nb_ids, A,
         beyond = 2 * (e1 + e2 - vn) > -threshold * a
         walk = beyond or 2 * (depth + e2) > -threshold * a
     if not walk:
-        return _chase(x, y, v0, v1, v2, n0, n1, n2, x0, x1, x2, x0, x1, x2, link, ijk, nq)
+        return _chase(x, y, v, (n0, n1, n2), (x0, x1, x2), (x0, x1, x2), link, vox)
     g = 1 if forward else -1
     searched = False
     a0, a1, a2 = x0, x1, x2  # the last voxel of x's own surface passed (workers.lines.into_solid)
@@ -372,7 +381,7 @@ def _resolve(x, forward, v0, v1, v2, link, ijk, nq, crease, nb_start, nb_ids, A,
     pA = 0
     pB = 0
     pC = 0
-    yA, yB, yC = _frame_offset(y, ijk, x0, x1, x2, A, B, C, sB, sC)
+    yA, yB, yC = _frame_offset(y, ijk, (x0, x1, x2), frame)
     while True:
         code = _next_code(r1, r2, a, b, c, forward)
         r1, r2 = _move_rem(code, forward, r1, r2, a, b, c)
@@ -390,62 +399,66 @@ def _resolve(x, forward, v0, v1, v2, link, ijk, nq, crease, nb_start, nb_ids, A,
         if abs(dA - pA) > 1 or abs(dB - pB) > 1 or abs(dC - pC) > 1:
             break
         if y >= 0 and dA == yA and dB == yB and dC == yC:
-            if not own_surface(y, v0, v1, v2, n0, n1, n2, x0, x1, x2, ijk, nq):
-                return _seen(x, y, v0, v1, v2, a0, a1, a2, ijk, nq)
+            if not own_surface(y, v, (n0, n1, n2), (x0, x1, x2), vox):
+                return _seen(x, y, v, (a0, a1, a2), vox)
             iy = index(y)
             a0, a1, a2 = np.int64(ijk[iy, 0]), np.int64(ijk[iy, 1]), np.int64(ijk[iy, 2])
             y = link[iy]
-            yA, yB, yC = _frame_offset(y, ijk, x0, x1, x2, A, B, C, sB, sC)
+            yA, yB, yC = _frame_offset(y, ijk, (x0, x1, x2), frame)
             pA = dA
             pB = dB
             pC = dC
         elif not searched and 2 * (dA * nA + dB * nB + dC * nC) < threshold:
             searched = True
-            blocker = _facing_neighbour(x, v0, v1, v2, nb_start, nb_ids, nq)
+            blocker = _facing_neighbour(x, v, nb, nq)
             if blocker >= 0:
                 return blocker
-    return _chase(x, y, v0, v1, v2, n0, n1, n2, x0, x1, x2, a0, a1, a2, link, ijk, nq)
+    return _chase(x, y, v, (n0, n1, n2), (x0, x1, x2), (a0, a1, a2), link, vox)
 
 
 @kernel(inline="always")
-def _chase(x, y, v0, v1, v2, n0, n1, n2, x0, x1, x2, a0, a1, a2, link, ijk, nq):
+def _chase(x, y, v, normal, cell, anchor, link, vox):
     # The first voxel from y on (y included) along the links that is not on
-    # the own surface of x (cell x0..x2, normal n0..n2), MISS past the line's
-    # end; a0..a2: the last own-surface voxel passed so far (x to begin with).
+    # the own surface of x (``cell``, ``normal``), MISS past the line's end;
+    # anchor: the last own-surface voxel passed so far (x to begin with).
+    ijk = vox.ijk
+    a0, a1, a2 = anchor
     while y >= 0:
         iy = index(y)
-        if not own_surface(y, v0, v1, v2, n0, n1, n2, x0, x1, x2, ijk, nq):
-            return _seen(x, y, v0, v1, v2, a0, a1, a2, ijk, nq)
+        if not own_surface(y, v, normal, cell, vox):
+            return _seen(x, y, v, (a0, a1, a2), vox)
         a0, a1, a2 = np.int64(ijk[iy, 0]), np.int64(ijk[iy, 1]), np.int64(ijk[iy, 2])
         y = link[iy]
     return MISS
 
 
 @kernel(inline="always")
-def _seen(x, y, v0, v1, v2, a0, a1, a2, ijk, nq):
+def _seen(x, y, v, anchor, vox):
     # the entry for a line from x that meets y: x itself where it went straight
     # into a solid (workers.lines.into_solid), else y; flagged if met from
     # behind, x included (v . n_x > 0: the buried rule counts it as the back
     # hit it was, as the walk's rows do)
-    return _flagged(into_solid(x, y, v0, v1, v2, a0, a1, a2, ijk, nq), v0, v1, v2, nq)
+    return _flagged(into_solid(x, y, v, anchor, vox), v, vox.nq)
 
 
 @kernel(inline="always")
-def _flagged(y, v0, v1, v2, nq):
+def _flagged(y, v, nq):
     # hit y >= 0 of a line along v, with BACK_HIT set where the line meets it
     # from behind (workers.buried.is_back; n_y was just read by the
     # own-surface test: in cache).  The flag is shifted in, not set in a
-    # branch: with a branch the trace took 4-10 ns an entry longer
-    # (bench/trace.py, in turns with the code before), about what the flag
-    # saves in voxel_major.
+    # branch: a branch here costs the trace about what the flag saves in
+    # voxel_major (bench/trace.py).
+    v0, v1, v2 = v
     return y | (np.int64(is_back(v0, v1, v2, nq, y)) << BACK_SHIFT)
 
 
 @kernel(inline="always")
-def _frame_offset(y, ijk, x0, x1, x2, A, B, C, sB, sC):
-    # ijk[y] - x in the line's frame (0s for y < 0: never compared then)
+def _frame_offset(y, ijk, cell, frame):
+    # ijk[y] - cell in the line's frame (0s for y < 0: never compared then)
     if y < 0:
         return np.int64(0), np.int64(0), np.int64(0)
+    x0, x1, x2 = cell
+    A, B, C, sB, sC = frame.A, frame.B, frame.C, frame.sB, frame.sC
     iy = index(y)
     e0 = np.int64(ijk[iy, 0]) - x0
     e1 = np.int64(ijk[iy, 1]) - x1
@@ -457,9 +470,11 @@ def _frame_offset(y, ijk, x0, x1, x2, A, B, C, sB, sC):
 
 
 @kernel(inline="always")
-def _facing_neighbour(x, v0, v1, v2, nb_start, nb_ids, nq):
-    # the occupied 26-neighbour of x that faces the line most squarely
-    # (smallest v . n_y < 0, first in scan order on ties), -1 if none
+def _facing_neighbour(x, v, nb, nq):
+    # the occupied 26-neighbour of x (nb: Neighbours) that faces the line most
+    # squarely (smallest v . n_y < 0, first in scan order on ties), -1 if none
+    v0, v1, v2 = v
+    nb_start, nb_ids = nb
     best = -1
     best_dot = np.int64(0)
     for k in range(nb_start[x], nb_start[x + 1]):
@@ -472,14 +487,18 @@ def _facing_neighbour(x, v0, v1, v2, nb_start, nb_ids, nq):
 
 
 @kernel(parallel=True)
-def neighbour_lists(children, depth, dims, ijk, nq):
-    """Occupied 26-neighbours of every voxel that may block its lines, CSR: ``(start (N + 1,) int64, ids (M,) int32)``.
+def neighbour_lists(octree, vox):
+    """Occupied 26-neighbours of every voxel that may block its lines, CSR: a Neighbours (``workers.bundles``).
+
+    ``octree``: the Octree; ``vox``: the Voxels (ijk, nq int32).
 
     In scan order (d0, d1, d2 each -1, 0, 1): the order of the blocking
     neighbour's tie rule.  Neighbours with the voxel's own integer normal
     are left out (they never face its lines), so most voxels of a flat
     surface have none; cheaper than 26 octree lookups for every line.
     """
+    children, depth, dims = octree
+    ijk, nq = vox.ijk, vox.nq
     n = ijk.shape[0]
     count = np.zeros(n + 1, np.int64)
     for x in prange(n):
@@ -498,7 +517,7 @@ def neighbour_lists(children, depth, dims, ijk, nq):
             if y >= 0:
                 ids[k] = y
                 k += 1
-    return start, ids
+    return Neighbours(start, ids)
 
 
 @kernel(inline="always")
@@ -526,16 +545,18 @@ def _neighbour(children, depth, dims, ijk, nq, x, d):
 
 
 @kernel(parallel=True)
-def trace_pairs(nb_start, nb_ids, dims, ijk, nq, crease, offsets, pairs, p0, p1, order, row_start, row_b, slab_row,
-                order_c, threads):
+def trace_pairs(neighbours, dims, vox, directions, p0, p1, layouts, threads):
     """Visibility entries of direction pairs ``p0 .. p1-1`` (one shard).
 
     Parameters
     ----------
-    nb_start, nb_ids : occupied 26-neighbours, from :func:`neighbour_lists`
-    dims : (3,) int64; ijk, nq : (N, 3) int32 (or int16); crease : (N,) int8
-    offsets : (D, 3) int32 directions; pairs : (P, 2) int32 from :func:`direction_pairs`
-    order, row_start, row_b, slab_row, order_c : from :func:`axis_layouts`
+    neighbours : Neighbours, occupied 26-neighbours, from :func:`neighbour_lists`
+    dims : (3,) int64 grid shape
+    vox : Voxels (``workers.bundles``): ijk, nq (N, 3) int32 (or int16), crease (N,) int8
+    directions : DirectionPairs: offsets (D, 3) int32 directions, pairs (P, 2)
+        int32 from :func:`direction_pairs`
+    p0, p1 : int, the shard's pairs
+    layouts : AxisLayouts from :func:`axis_layouts`
     threads : int, pairs are dealt round-robin to this many workers, each
         with its own scratch (deterministic output whatever the scheduling)
 
@@ -545,12 +566,13 @@ def trace_pairs(nb_start, nb_ids, dims, ijk, nq, crease, offsets, pairs, p0, p1,
         ``counts[j].sum()`` places of row j (see the module docstring): hit
         ids, with ``BACK_HIT`` set on the hits a line meets from behind, or
         MISS.  A row of N holds any pair's stream (a voxel has at most one
-        entry a pair), so the streams need no count beforehand: a pass of
-        its own over every voxel and pair took 2 ns an entry, 4% of the pass.
+        entry a pair), so the streams need no counting pass beforehand.
     counts : (p1 - p0, 2) int64, the entries of v and of -v (front voxels
         ``v . nq > 0`` and ``< 0``) of each pair
     """
-    n = ijk.shape[0]
+    nq = vox.nq
+    offsets, pairs = directions
+    n = nq.shape[0]
     npairs = p1 - p0
     entries = np.empty((npairs, n), np.int32)
     counts = np.zeros((npairs, 2), np.int64)
@@ -564,22 +586,20 @@ def trace_pairs(nb_start, nb_ids, dims, ijk, nq, crease, offsets, pairs, p0, p1,
             v0 = np.int64(offsets[d, 0])
             v1 = np.int64(offsets[d, 1])
             v2 = np.int64(offsets[d, 2])
-            A, B, C, a, b, c, sB, sC = line_frame(v0, v1, v2)
-            link_lines(v0, v1, v2, dims, order[A], row_start[A], row_b[A], slab_row[A], order_c[A], last, nxt, prv)
+            frame = line_frame(v0, v1, v2)
+            link_lines((v0, v1, v2), dims, layouts, last, nxt, prv)
             pos = 0
             front = 0
             for x in range(n):
                 ix = index(x)
                 dot = v0 * nq[ix, 0] + v1 * nq[ix, 1] + v2 * nq[ix, 2]
                 if dot > 0:
-                    h = _resolve(x, True, v0, v1, v2, nxt, ijk, nq, crease, nb_start, nb_ids, A, B, C,
-                                 a, b, c, sB, sC)
+                    h = _resolve(x, True, (v0, v1, v2), nxt, vox, neighbours, frame)
                     entries[j, index(pos)] = h
                     pos += 1
                     front += 1
                 elif dot < 0:
-                    h = _resolve(x, False, -v0, -v1, -v2, prv, ijk, nq, crease, nb_start, nb_ids, A, B, C,
-                                 a, b, c, sB, sC)
+                    h = _resolve(x, False, (-v0, -v1, -v2), prv, vox, neighbours, frame)
                     entries[j, index(pos)] = h
                     pos += 1
             counts[j, 0] = front
@@ -588,14 +608,16 @@ def trace_pairs(nb_start, nb_ids, dims, ijk, nq, crease, offsets, pairs, p0, p1,
 
 
 @kernel(parallel=True)
-def voxel_major(entries, nq, offsets, pairs, p0, p1, chunk, threads, solid_angle):
+def voxel_major(entries, nq, directions, p0, p1, chunk, threads, solid_angle):
     """The stored layout of a shard from the pair streams of :func:`trace_pairs`, and its back-hit weights.
 
     Parameters
     ----------
     entries : (p1 - p0, >= N) int32, the streams of :func:`trace_pairs`, one
         a row (``BACK_HIT`` flags included)
-    nq : (N, 3) int, offsets : (D, 3) int32, pairs : (P, 2) int32
+    nq : (N, 3) int integer normals
+    directions : DirectionPairs (``workers.bundles``): offsets (D, 3) int32, pairs (P, 2) int32
+    p0, p1 : int, the shard's pairs
     chunk : int, entries per stored chunk; threads : int, voxel ranges transposed in parallel
     solid_angle : (D,) float64 sr, the directions' weights A(v)
 
@@ -608,10 +630,10 @@ def voxel_major(entries, nq, offsets, pairs, p0, p1, chunk, threads, solid_angle
     back : (N,) float64, for each voxel the sum of ``cos(theta) A(v)`` over
         this shard's lines that meet a surface from behind (``workers.buried``),
         summed in pair order.  Taken while the entries pass through here on
-        their way into the rows: a pass of its own over the rows took about
-        twice as long as what it adds here (README, *The paper's experiment*);
-        the trace's ``BACK_HIT`` flags spare reading every hit's normal.
+        their way into the rows, cheaper than a pass of its own over the
+        rows; the trace's ``BACK_HIT`` flags spare reading every hit's normal.
     """
+    offsets, pairs = directions
     n = nq.shape[0]
     m = p1 - p0
     vv = np.empty((m, 3), np.int64)
@@ -640,12 +662,9 @@ def voxel_major(entries, nq, offsets, pairs, p0, p1, chunk, threads, solid_angle
     back = np.zeros(n)
     # Voxels in blocks whose rows fill about 256 kB, and in each block the
     # pairs one after the other: each pair's entries are read in a run and
-    # written into rows that stay in cache (7% faster than running over the
-    # voxels with all m streams in step, at scale 1/8: 0.17 s a shard of
-    # 167 pairs on 2 threads, against 1.3 s for tracing it).  A quarter of the
-    # 1 MB it was until 6b69bcb: the block and the streams' runs then fit this
-    # machine's 1 MB L2 (scale 1, one shard of 34 pairs, a scratch timing: 6.7-7.0
-    # ns an entry against 7.1-7.3).
+    # written into rows that stay in cache, rather than running over the
+    # voxels with all m streams in step.  256 kB so that the block and the
+    # streams' runs fit together in a 1 MB L2 cache.
     block = max(64, (1 << 16) // max(m, 1))
     for t in prange(threads):
         pos = np.zeros(m, np.int64)  # next entry of each stream, from this range's first voxel on

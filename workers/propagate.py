@@ -19,6 +19,7 @@ import numpy as np
 from numba import prange
 
 from workers.buried import PARTIAL, SEALED, is_back
+from workers.bundles import PairWeights
 from workers.jit import index, kernel
 from workers.lines import MISS
 
@@ -30,10 +31,9 @@ def weight_scales(nq, offsets, solid_angle, normalize):
     the normalisation into one factor keeps the inner loop to one multiply.
 
     Both depend on the integer normal alone, and voxels share few of them
-    (398 distinct among the default Cornell job's 155,992 voxels, 6,404 among
-    the living room's 100,030 at 1/8), so each is summed once per distinct
-    normal: at N = 10^6 and |Sigma_30| = 9194 a pass over every voxel took
-    10 s.  Each voxel gets exactly the numbers its own pass would give.
+    (a few hundred distinct ones in the default Cornell job), so each is
+    summed once per distinct normal rather than once per voxel.  Each voxel
+    gets exactly the numbers its own pass would give.
     """
     nq = np.asarray(nq)
     if len(nq) == 0:
@@ -93,10 +93,13 @@ def _escapes(x, y, s0, s1, s2, nq, ijk):
 
 
 @kernel(inline="always")
-def _gather(hits, r, x, nq, ijk, offsets, wdir, b, background, buried):
+def _gather(hits, r, x, vox, dirs, terms, b):
     # sum_j w_j(x) B(I(x, v_j)) over the lines that keep their hits, and the
     # weight of those that see x itself by the buried rule (workers.buried);
     # both without the per-voxel factor
+    ijk, nq = vox.ijk, vox.nq
+    offsets, wdir = dirs
+    background, buried = terms.background, terms.buried
     a0 = 0.0
     a1 = 0.0
     a2 = 0.0
@@ -134,29 +137,30 @@ def _solve_own(e, rho, s, a, own):
 
 
 @kernel(inline="always")
-def _update(hits, r, x, nq, ijk, offsets, wdir, scale, emit, rho, b, background, buried):
+def _update(hits, r, x, vox, dirs, terms, b):
     # the right-hand side of equation (3) for voxel x, row r of the chunk
-    a0, a1, a2, own = _gather(hits, r, x, nq, ijk, offsets, wdir, b, background, buried)
-    s = scale[x]
+    emit, rho = terms.emit, terms.rho
+    a0, a1, a2, own = _gather(hits, r, x, vox, dirs, terms, b)
+    s = terms.scale[x]
     return (_solve_own(emit[x, 0], rho[x, 0], s, a0, own), _solve_own(emit[x, 1], rho[x, 1], s, a1, own),
             _solve_own(emit[x, 2], rho[x, 2], s, a2, own))
 
 
 @kernel(parallel=True)
-def jacobi_rows(hits, row0, nq, ijk, offsets, wdir, scale, emit, rho, background, buried, b_old, b_new):
+def jacobi_rows(hits, row0, vox, dirs, terms, b_old, b_new):
     """Jacobi sweep of rows ``row0 .. row0 + len(hits)``: reads ``b_old``, writes ``b_new``.
 
     Parameters
     ----------
     hits : (rows, width) int32 visibility rows
     row0 : int, voxel id of the first row
-    nq : (N, 3) int32 integer normals, ijk : (N, 3) int32 voxel coordinates
-    offsets : (D, 3) int32 directions
-    wdir : (D,) float64, ``A(v) / |v|`` per direction
-    scale : (N,) float64 from :func:`weight_scales`
-    emit, rho : (N, 3) float64 exitance (W/m^2) and reflectance per voxel
-    background : (3,) float64 exitance seen by lines leaving the grid
-    buried : (N,) int8, voxels inside a solid (``workers.buried``): every
+    vox : Voxels (``workers.bundles``): nq (N, 3) int32 integer normals,
+        ijk (N, 3) int32 voxel coordinates (crease is not read)
+    dirs : DirectionWeights: offsets (D, 3) int32, wdir (D,) float64 ``A(v) / |v|``
+    terms : SweepTerms: scale (N,) float64 from :func:`weight_scales`; emit,
+        rho (N, 3) float64 exitance (W/m^2) and reflectance per voxel;
+        background (3,) float64 exitance seen by lines leaving the grid;
+        buried (N,) int8, voxels inside a solid (``workers.buried``): every
         line of a SEALED voxel, and every line of a PARTIAL one that does not
         escape (a back hit, a miss, a hit next to it), sees the voxel itself
     b_old, b_new : (N, 3) float64 radiosity, W/m^2
@@ -169,7 +173,7 @@ def jacobi_rows(hits, row0, nq, ijk, offsets, wdir, scale, emit, rho, background
     change = np.zeros(rows, np.float64)
     for r in prange(rows):
         x = row0 + r
-        n0, n1, n2 = _update(hits, r, x, nq, ijk, offsets, wdir, scale, emit, rho, b_old, background, buried)
+        n0, n1, n2 = _update(hits, r, x, vox, dirs, terms, b_old)
         change[r] = max(abs(n0 - b_old[x, 0]), abs(n1 - b_old[x, 1]), abs(n2 - b_old[x, 2]))
         b_new[x, 0] = n0
         b_new[x, 1] = n1
@@ -178,7 +182,7 @@ def jacobi_rows(hits, row0, nq, ijk, offsets, wdir, scale, emit, rho, background
 
 
 @kernel
-def gauss_seidel_rows(hits, row0, nq, ijk, offsets, wdir, scale, emit, rho, background, buried, b):
+def gauss_seidel_rows(hits, row0, vox, dirs, terms, b):
     """In-place Gauss-Seidel sweep of the rows, in row order (section 4.2).
 
     Same parameters as :func:`jacobi_rows` with one array ``b`` updated in
@@ -188,7 +192,7 @@ def gauss_seidel_rows(hits, row0, nq, ijk, offsets, wdir, scale, emit, rho, back
     worst = 0.0
     for r in range(hits.shape[0]):
         x = row0 + r
-        n0, n1, n2 = _update(hits, r, x, nq, ijk, offsets, wdir, scale, emit, rho, b, background, buried)
+        n0, n1, n2 = _update(hits, r, x, vox, dirs, terms, b)
         worst = max(worst, abs(n0 - b[x, 0]), abs(n1 - b[x, 1]), abs(n2 - b[x, 2]))
         b[x, 0] = n0
         b[x, 1] = n1
@@ -202,13 +206,13 @@ def direction_weights(offsets, solid_angle):
 
 
 def pair_weights(pairs, p0, p1, offsets, wdir):
-    """``(v (P, 3) int64, w (P, 2) float64)`` of a shard's pairs, for :func:`gather_chunk`.
+    """The PairWeights ``(v (P, 3) int64, w (P, 2) float64)`` of a shard's pairs, for :func:`gather_chunk`.
 
     ``w[j] = (A(v) / |v|, -A(-v) / |v|)``: times ``v . n`` (positive on the
     side of v, negative on the side of -v) it is the weight of the entry.
     """
     first, second = pairs[p0:p1, 0], pairs[p0:p1, 1]
-    return offsets[first].astype(np.int64), np.stack([wdir[first], -wdir[second]], axis=1)
+    return PairWeights(offsets[first].astype(np.int64), np.stack([wdir[first], -wdir[second]], axis=1))
 
 
 @kernel(inline="always")
@@ -229,8 +233,8 @@ def _row_weights(vv, ww, n0, n1, n2, wbuf, ibuf):
 
 
 @kernel
-def gather_chunk(rows, count, x0, skip, vv, ww, nq, ijk, b, background, buried, acc, own, wbuf, ibuf):
-    """Add one decoded chunk of a parallel-lines shard to the gather ``acc``.
+def gather_chunk(chunk, weights, vox, b, background, buried, gathered, scratch):
+    """Add one decoded chunk of a parallel-lines shard to the gather ``gathered.acc``.
 
     The chunk holds ``count`` entries of the shard's voxel-major rows
     (``workers.parallel_lines.voxel_major``), starting ``skip`` entries into
@@ -246,20 +250,26 @@ def gather_chunk(rows, count, x0, skip, vv, ww, nq, ijk, b, background, buried, 
 
     Parameters
     ----------
-    rows : (>= count,) int32 hit ids, count : int, x0 : int, skip : int
-    vv : (P, 3) int64, ww : (P, 2) float64, from :func:`pair_weights`
-    nq : (N, 3) int, ijk : (N, 3) int32 voxel coordinates
+    chunk : Chunk (``workers.bundles``): rows (>= count,) int32 hit ids,
+        count, x0, skip : int
+    weights : PairWeights, from :func:`pair_weights`
+    vox : Voxels: nq (N, 3) int, ijk (N, 3) int32 voxel coordinates (crease is not read)
     b : (N, 3) float64 radiosity read by this sweep
-    background : (3,) float64
+    background : (3,) float64 exitance seen by lines leaving the grid, W/m^2
     buried : (N,) int8, voxels inside a solid (``workers.buried``): every
         line of a SEALED voxel, and every line of a PARTIAL one that does not
         escape (a back hit, a miss, a hit next to it), sees the voxel itself
-    acc : (N, 3) float64, accumulated in place
-    own : (N,) float64, accumulated in place: the weight of the lines of
-        buried voxels that see the voxel itself (:func:`finish_jacobi`)
-    wbuf : (>= P,) float64, ibuf : (>= P,) int64 scratch (a row's weights
-        and the pair of each entry)
+    gathered : Gathered, accumulated in place: acc (N, 3) float64, and own
+        (N,) float64, the weight of the lines of buried voxels that see the
+        voxel itself (:func:`finish_jacobi`)
+    scratch : RowScratch: weights (>= P,) float64, pair (>= P,) int64 (a
+        row's weights and the pair of each entry)
     """
+    rows, count, x0, skip = chunk
+    vv, ww = weights
+    ijk, nq = vox.ijk, vox.nq
+    acc, own = gathered
+    wbuf, ibuf = scratch
     k = 0
     x = x0
     # normal of the weights in wbuf (none yet), and their count

@@ -28,6 +28,7 @@ import math
 import numpy as np
 from numba import prange
 
+from workers.bundles import Octree, Shading
 from workers.jit import kernel
 from workers.octree import EMPTY, locate
 
@@ -125,13 +126,15 @@ def _advance_axis(o, d, b, c, lo, hi, t, a):
 
 
 @kernel
-def _cast(children, depth, dims, o, d, cell):
+def _cast(octree, o, d, cell):
     """Walk one ray (grid coordinates) to its first voxel.
 
-    ``o (3,)`` origin, ``d (3,)`` direction (any length > 0), ``dims (3,)`` grid
-    shape; ``cell (3,) int64`` receives the hit voxel's coordinates.
-    Returns ``(voxel id or EMPTY, t of the entry point into the hit voxel)``.
+    ``octree`` the Octree (``workers.bundles``), ``o (3,)`` origin, ``d (3,)``
+    direction (any length > 0); ``cell (3,) int64`` receives the hit voxel's
+    coordinates.  Returns ``(voxel id or EMPTY, t of the entry point into the
+    hit voxel)``.
     """
+    children, depth, dims = octree
     # slab test against the grid box [0, dims]
     tmin = 0.0
     tmax = np.inf
@@ -185,21 +188,23 @@ def _cast(children, depth, dims, o, d, cell):
 
 
 @kernel(parallel=True)
-def _hit_ids_kernel(children, depth, dims, o, dirs):
+def _hit_ids_kernel(octree, o, dirs):
     n = dirs.shape[0]
     out = np.empty(n, np.int32)
     for chunk in prange((n + _CHUNK - 1) // _CHUNK):
         cell = np.empty(3, np.int64)  # one scratch per chunk, not a heap allocation per ray
         for p in range(chunk * _CHUNK, min(n, (chunk + 1) * _CHUNK)):
-            leaf, _ = _cast(children, depth, dims, o, dirs[p], cell)
+            leaf, _ = _cast(octree, o, dirs[p], cell)
             out[p] = leaf
     return out
 
 
 @kernel
-def _shade(children, depth, dims, o, d, radiance, normals, background, radius, power, cell, out):
-    """Cast one ray and write its filtered radiance into ``out (3,)``."""
-    leaf, t = _cast(children, depth, dims, o, d, cell)
+def _shade(octree, o, d, shading, cell, out):
+    """Cast one ray and write its filtered radiance (``shading``: a Shading) into ``out (3,)``."""
+    children, depth, dims = octree
+    radiance, normals, background, radius, power = shading
+    leaf, t = _cast(octree, o, d, cell)
     if leaf == EMPTY:
         for c in range(3):
             out[c] = background[c]
@@ -256,19 +261,20 @@ def _shade(children, depth, dims, o, d, radiance, normals, background, radius, p
 
 
 @kernel(parallel=True)
-def _render_kernel(children, depth, dims, o, dirs, radiance, normals, background, radius, power):
+def _render_kernel(octree, o, dirs, shading):
     n = dirs.shape[0]
     out = np.empty((n, 3), np.float32)
     for chunk in prange((n + _CHUNK - 1) // _CHUNK):
         cell = np.empty(3, np.int64)
         for p in range(chunk * _CHUNK, min(n, (chunk + 1) * _CHUNK)):
-            _shade(children, depth, dims, o, dirs[p], radiance, normals, background, radius, power, cell, out[p])
+            _shade(octree, o, dirs[p], shading, cell, out[p])
     return out
 
 
-def _prepare(children, depth, dims, origin, h, ray_origin, ray_dirs):
+def _prepare(octree, origin, h, ray_origin, ray_dirs):
     # world -> grid coordinates; the scale is isotropic, so directions keep
     # their value and t measures distance in voxels.
+    children, depth, dims = octree
     dims = np.asarray(dims, np.int64).reshape(3)
     if np.any(dims > (1 << int(depth))):
         raise ValueError(f"grid dims {dims} exceed the octree cube side {1 << int(depth)}")
@@ -278,7 +284,7 @@ def _prepare(children, depth, dims, origin, h, ray_origin, ray_dirs):
     flat = np.ascontiguousarray(dirs.reshape(-1, 3))
     if not (np.all(np.isfinite(o)) and np.all(np.isfinite(flat))):
         raise ValueError("ray origin and directions must be finite")
-    return np.ascontiguousarray(children, np.int32), np.int64(depth), dims, o, flat, shape
+    return Octree(np.ascontiguousarray(children, np.int32), np.int64(depth), dims), o, flat, shape
 
 
 def hit_ids(children, depth, dims, origin, h, ray_origin, ray_dirs):
@@ -295,17 +301,17 @@ def hit_ids(children, depth, dims, origin, h, ray_origin, ray_dirs):
     -------
     (H, W) int32 voxel id, or -1 (``EMPTY``) where the ray leaves the grid.
     """
-    ch, dp, dm, o, flat, shape = _prepare(children, depth, dims, origin, h, ray_origin, ray_dirs)
-    return _hit_ids_kernel(ch, dp, dm, o, flat).reshape(shape)
+    octree, o, flat, shape = _prepare(Octree(children, depth, dims), origin, h, ray_origin, ray_dirs)
+    return _hit_ids_kernel(octree, o, flat).reshape(shape)
 
 
-def render(children, depth, dims, origin, h, radiance, normals, ray_origin, ray_dirs, background=(0, 0, 0)):
+def render(octree, origin, h, radiance, normals, ray_origin, ray_dirs, background=(0, 0, 0)):
     """Render the voxel radiance seen by camera rays.
 
     Parameters
     ----------
-    children : (M, 8) int32 octree node table; depth : int, root side ``2**depth``.
-    dims : (3,) grid shape in voxels.
+    octree : Octree (``workers.bundles``): children (M, 8) int32 node table,
+        depth int (root side ``2**depth``), dims (3,) grid shape in voxels.
     origin : (3,) world position of the grid corner; h : voxel edge (world units).
     radiance : (N, 3) float32
         Per-voxel outgoing radiance, W/(m^2 sr) (the pipeline passes B / pi).
@@ -321,11 +327,11 @@ def render(children, depth, dims, origin, h, radiance, normals, ray_origin, ray_
     neighbourhood, weighted by ``max(0, n_hit . n_nb)**4 * tent(|p - centre_nb|)``
     (tent radius 1.5 voxels): smooth along a flat wall, sharp across a corner.
     """
-    ch, dp, dm, o, flat, shape = _prepare(children, depth, dims, origin, h, ray_origin, ray_dirs)
+    octree, o, flat, shape = _prepare(octree, origin, h, ray_origin, ray_dirs)
     rad = np.ascontiguousarray(radiance, np.float32)
     nrm = np.ascontiguousarray(normals, np.float32)
     if rad.ndim != 2 or rad.shape[1] != 3 or nrm.shape != rad.shape:
         raise ValueError(f"radiance {rad.shape} and normals {nrm.shape} must both be (N, 3)")
     bg = np.asarray(background, np.float64).reshape(3)
-    out = _render_kernel(ch, dp, dm, o, flat, rad, nrm, bg, float(TENT_RADIUS), NORMAL_POWER)
+    out = _render_kernel(octree, o, flat, Shading(rad, nrm, bg, float(TENT_RADIUS), NORMAL_POWER))
     return out.reshape(shape + (3,))

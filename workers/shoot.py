@@ -45,6 +45,7 @@ import numpy as np
 from numba import prange
 
 from workers.buried import PARTIAL, SEALED
+from workers.bundles import Octree, Voxels
 from workers.jit import index, kernel
 from workers.lines import NO_DIRECTION, first_hit
 from workers.propagate import _escapes
@@ -66,6 +67,8 @@ def shoot_lines(children, depth, dims, ijk, nq, crease, offsets, ids):
     hits : (M, D) int32, column d for direction d (sphere order): the voxel
         met, MISS, or NO_DIRECTION where ``v_d . nq_x <= 0`` (not traced).
     """
+    octree = Octree(children, depth, dims)
+    vox = Voxels(ijk, nq, crease)
     m = ids.shape[0]
     hits = np.full((m, offsets.shape[0]), NO_DIRECTION, np.int32)
     for r in prange(m):
@@ -75,7 +78,7 @@ def shoot_lines(children, depth, dims, ijk, nq, crease, offsets, ids):
             v1 = np.int64(offsets[d, 1])
             v2 = np.int64(offsets[d, 2])
             if v0 * nq[x, 0] + v1 * nq[x, 1] + v2 * nq[x, 2] > 0:
-                hits[r, d] = first_hit(children, depth, dims, ijk, nq, crease, x, v0, v1, v2)
+                hits[r, d] = first_hit(octree, vox, x, (v0, v1, v2))
     return hits
 
 
@@ -132,14 +135,16 @@ def centre_factor(x, y, v0, v1, v2, ijk, nq):
 
 
 @kernel
-def shot_irradiance(hits, ids, offsets, wdir, scale, emit, area, nq, ijk, buried, out):
-    """Add the irradiance the shot lines ``hits`` of voxels ``ids`` deliver to ``out`` ``(N, 3)``, W/m^2.
+def shot_irradiance(shot, dirs, vox, scale, emit, area, buried, out):
+    """Add the irradiance the shot lines ``shot.hits`` of voxels ``shot.ids`` deliver to ``out`` ``(N, 3)``, W/m^2.
 
     ``out[y] += E(x) a(x) w(x, v) f / a(y)`` for each line of x that meets y in
     y's front hemisphere (module docstring), ``f`` from :func:`centre_factor`.
-    ``ids`` must be OPEN voxels (``workers.buried``): a buried voxel's lines
-    see itself, so the propagation does not shoot from one.  ``wdir (D,)``:
-    ``A(v) / |v|``, ``scale (N,)``: the sweeps' per-voxel factor
+    ``shot``: a Shot (``workers.bundles``), whose ``ids`` must be OPEN voxels
+    (``workers.buried``): a buried voxel's lines see itself, so the
+    propagation does not shoot from one.  ``dirs``: DirectionWeights, offsets
+    and ``wdir (D,) = A(v) / |v|``; ``vox``: Voxels (ijk, nq; crease is not
+    read); ``scale (N,)``: the sweeps' per-voxel factor
     (``workers.propagate.weight_scales``), so ``w = scale[x] (v . nq_x)
     wdir[d]``; ``emit (N, 3)`` W/m^2, ``area (N,)`` voxel^2, ``buried (N,)``
     the receivers' state: none of a SEALED voxel's lines, only the escaping
@@ -148,6 +153,9 @@ def shot_irradiance(hits, ids, offsets, wdir, scale, emit, area, nq, ijk, buried
     Returns the power delivered, ``(3,)`` in W per voxel^2 (the rest left the
     grid, met a surface from behind, or passed its receiver's surface).
     """
+    ids, hits = shot
+    offsets, wdir = dirs
+    ijk, nq = vox.ijk, vox.nq
     sent = np.zeros(3)
     for r in range(ids.shape[0]):
         x = ids[r]

@@ -31,16 +31,14 @@ def front_counts(nq, offsets):
 
 
 @kernel(parallel=True)
-def trace_rows(children, depth, dims, ijk, nq, crease, offsets, start, stop, width):
+def trace_rows(octree, vox, offsets, start, stop, width):
     """Visibility rows of voxels ``start .. stop-1``.
 
     Parameters
     ----------
-    children : (M, 8) int32 octree, depth : int
-    dims : (3,) int64 grid shape
-    ijk : (N, 3) int32 coordinates of all voxels (ids are row numbers)
-    nq : (N, 3) int32 integer normals
-    crease : (N,) int8, 1 for crease voxels (see ``workers.lines.first_hit``)
+    octree : Octree (``workers.bundles``)
+    vox : Voxels, all of them (ids are row numbers): ijk, nq (N, 3) int32,
+        crease (N,) int8 (see ``workers.lines.first_hit``)
     offsets : (D, 3) int32 discrete-sphere directions
     start, stop : int, the rows to trace
     width : int, row width of the store (>= every row's front count)
@@ -50,6 +48,7 @@ def trace_rows(children, depth, dims, ijk, nq, crease, offsets, start, stop, wid
     hits : (stop - start, width) int32
         voxel id, MISS for a line leaving the grid, NO_DIRECTION as padding.
     """
+    nq = vox.nq
     rows = stop - start
     hits = np.full((rows, width), NO_DIRECTION, np.int32)
     for r in prange(rows):
@@ -61,6 +60,6 @@ def trace_rows(children, depth, dims, ijk, nq, crease, offsets, start, stop, wid
             v2 = np.int64(offsets[d, 2])
             if v0 * nq[x, 0] + v1 * nq[x, 1] + v2 * nq[x, 2] <= 0:
                 continue
-            hits[r, col] = first_hit(children, depth, dims, ijk, nq, crease, x, v0, v1, v2)
+            hits[r, col] = first_hit(octree, vox, x, (v0, v1, v2))
             col += 1
     return hits

@@ -32,6 +32,7 @@ for ``1 / |n_d|`` voxel² of surface) and its triangle's material.
 import numpy as np
 from numba import prange
 
+from workers.bundles import SampleRuns, Samples, Triangle
 from workers.jit import kernel
 
 # Inside-test tolerance, in voxels (signed distance to an edge line).  Large
@@ -48,15 +49,17 @@ _CANCEL = 1e-2
 
 
 @kernel(inline="always")
-def _put(write, s, key_out, nrm_out, w_out, sh_out, centre_out, key, nx, ny, nz, w, sh, is_centre):
+def _put(write, out, s, key, normal, w, sh, is_centre):
+    # sample s into the Samples out (if write): its key, its normal (a 3-tuple), weight, share, kind
     if write:
-        key_out[s] = key
-        nrm_out[s, 0] = nx
-        nrm_out[s, 1] = ny
-        nrm_out[s, 2] = nz
-        w_out[s] = w
-        sh_out[s] = sh
-        centre_out[s] = is_centre
+        nx, ny, nz = normal
+        out.key[s] = key
+        out.normal[s, 0] = nx
+        out.normal[s, 1] = ny
+        out.normal[s, 2] = nz
+        out.weight[s] = w
+        out.share[s] = sh
+        out.centre[s] = is_centre
 
 
 @kernel(inline="always")
@@ -101,17 +104,18 @@ def _unit(x, y, z, fx, fy, fz):
 
 
 @kernel
-def _triangle_samples(tri, cn, fb, skip, shared, d, dims, write, start,
-                      key_out, nrm_out, w_out, sh_out, centre_out):
-    """Samples of one triangle; written from ``start`` if ``write``.  Returns their count.
+def _triangle_samples(triangle, dims, write, start, out):
+    """Samples of one triangle; written from ``start`` into ``out`` if ``write``.  Returns their count.
 
-    ``skip (3,)`` marks edges left unsampled, ``shared (3,)`` edges another
-    triangle has too, ``d`` is the dominant axis.  ``w_out`` gets each
-    sample's area weight, ``sh_out`` a centre sample's pixel share (0 for
+    ``triangle``: a Triangle (``workers.bundles``): its ``skip (3,)`` marks
+    edges left unsampled, ``shared (3,)`` edges another triangle has too,
+    ``axis`` is the dominant axis.  ``out``: the Samples; ``weight`` gets
+    each sample's area weight, ``share`` a centre sample's pixel share (0 for
     edge and vertex samples).
 
     Counting and filling run this same code, so the two passes always agree.
     """
+    tri, cn, fb, skip, shared, d = triangle
     d1 = np.int64(dims[1])
     d2 = np.int64(dims[2])
     s = start
@@ -121,8 +125,7 @@ def _triangle_samples(tri, cn, fb, skip, shared, d, dims, write, start,
         i1 = min(max(np.int64(np.floor(tri[v, 1])), 0), dims[1] - 1)
         i2 = min(max(np.int64(np.floor(tri[v, 2])), 0), dims[2] - 1)
         nx, ny, nz = _unit(cn[v, 0], cn[v, 1], cn[v, 2], fb[0], fb[1], fb[2])
-        _put(write, s, key_out, nrm_out, w_out, sh_out, centre_out,
-             (i0 * d1 + i1) * d2 + i2, nx, ny, nz, EDGE_WEIGHT, 0.0, False)
+        _put(write, out, s, (i0 * d1 + i1) * d2 + i2, (nx, ny, nz), EDGE_WEIGHT, 0.0, False)
         s += 1
     # --- edge samples: exact voxel traversal (Amanatides-Woo) --------------
     for e in range(3):
@@ -159,8 +162,7 @@ def _triangle_samples(tri, cn, fb, skip, shared, d, dims, write, start,
                                    (1.0 - tm) * cn[a, 1] + tm * cn[b, 1],
                                    (1.0 - tm) * cn[a, 2] + tm * cn[b, 2],
                                    fb[0], fb[1], fb[2])
-                _put(write, s, key_out, nrm_out, w_out, sh_out, centre_out,
-                     (i0 * d1 + i1) * d2 + i2, nx, ny, nz, EDGE_WEIGHT, 0.0, False)
+                _put(write, out, s, (i0 * d1 + i1) * d2 + i2, (nx, ny, nz), EDGE_WEIGHT, 0.0, False)
                 s += 1
             for ax in range(3):
                 if t_max[ax] <= t_next:
@@ -248,8 +250,8 @@ def _triangle_samples(tri, cn, fb, skip, shared, d, dims, write, start,
                                l0 * cn[0, 1] + l1 * cn[1, 1] + l2 * cn[2, 1],
                                l0 * cn[0, 2] + l1 * cn[1, 2] + l2 * cn[2, 2],
                                fb[0], fb[1], fb[2])
-            _put(write, s, key_out, nrm_out, w_out, sh_out, centre_out,
-                 k * stride[d] + u * stride[ua] + w * stride[wa], nx, ny, nz, weight * part, share, True)
+            _put(write, out, s, k * stride[d] + u * stride[ua] + w * stride[wa], (nx, ny, nz), weight * part, share,
+                 True)
             s += 1
     return s - start
 
@@ -257,16 +259,12 @@ def _triangle_samples(tri, cn, fb, skip, shared, d, dims, write, start,
 @kernel(parallel=True)
 def _sample_all(triangles, corner_normals, fallback, skip, shared, axis, dims):
     t_count = triangles.shape[0]
-    dummy_k = np.empty(0, np.int64)
-    dummy_n = np.empty((0, 3), np.float32)
-    dummy_w = np.empty(0, np.float32)
-    dummy_s = np.empty(0, np.float32)
-    dummy_c = np.empty(0, np.bool_)
+    dummy = Samples(np.empty(0, np.int64), np.empty((0, 3), np.float32), np.empty(0, np.float32),
+                    np.empty(0, np.float32), np.empty(0, np.bool_))
     counts = np.empty(t_count, np.int64)
     for t in prange(t_count):
-        counts[t] = _triangle_samples(triangles[t], corner_normals[t], fallback[t], skip[t], shared[t],
-                                      axis[t], dims, False, 0,
-                                      dummy_k, dummy_n, dummy_w, dummy_s, dummy_c)
+        triangle = Triangle(triangles[t], corner_normals[t], fallback[t], skip[t], shared[t], axis[t])
+        counts[t] = _triangle_samples(triangle, dims, False, 0, dummy)
     offsets = np.empty(t_count + 1, np.int64)
     offsets[0] = 0
     for t in range(t_count):
@@ -277,15 +275,17 @@ def _sample_all(triangles, corner_normals, fallback, skip, shared, axis, dims):
     wts = np.empty(total, np.float32)
     shs = np.empty(total, np.float32)
     centre = np.empty(total, np.bool_)
+    out = Samples(keys, nrm, wts, shs, centre)
     for t in prange(t_count):
-        _triangle_samples(triangles[t], corner_normals[t], fallback[t], skip[t], shared[t],
-                          axis[t], dims, True, offsets[t], keys, nrm, wts, shs, centre)
+        triangle = Triangle(triangles[t], corner_normals[t], fallback[t], skip[t], shared[t], axis[t])
+        _triangle_samples(triangle, dims, True, offsets[t], out)
     return keys, nrm, wts, shs, centre, offsets
 
 
 @kernel(parallel=True)
-def _reduce(order, starts, smat, nrm, wts, centre, area_w, share_w, material_priority):
-    """Per voxel (a run ``order[starts[v]:starts[v+1]]``, sorted by material within)."""
+def _reduce(runs, nrm, wts, centre, area_w, share_w, material_priority):
+    """Per voxel (a run ``order[starts[v]:starts[v+1]]`` of the SampleRuns ``runs``, sorted by material within)."""
+    order, starts, smat = runs
     n_vox = starts.shape[0] - 1
     normal = np.empty((n_vox, 3), np.float32)
     material = np.empty(n_vox, np.int32)
@@ -587,7 +587,7 @@ def voxelize(triangles, corner_normals, triangle_material, material_priority, di
         full[offsets[:-1][has] + k] = (closed & ~rim[:, k])[has]
     share_w = np.where(centre, shs.astype(np.float64), full)
     normal, material, centred, spread, covered, share = _reduce(
-        order, starts, smat[order], nrm, wts, centre, area_w, share_w, prio
+        SampleRuns(order, starts, smat[order]), nrm, wts, centre, area_w, share_w, prio
     )
 
     d12 = dims[1] * dims[2]
