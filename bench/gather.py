@@ -28,7 +28,7 @@ from pipeline import stages
 from pipeline.config import load_config
 from pipeline.stores import JobDir
 from workers import jit
-from workers.bundles import Chunk, Gathered, RowScratch, Voxels
+from workers.bundles import Chunk, Gathered, RowScratch, VoxelSet
 from workers.propagate import direction_weights, gather_chunk, pair_weights
 
 
@@ -73,7 +73,7 @@ def main(job_dir, chunks, rounds):
 
     def gather(rows, s, k, n_k, b):
         head = vis.heads[s, k]
-        gather_chunk(Chunk(rows, n_k, int(head[0]), int(head[1])), weights[s], Voxels(ijk, nq, vox.crease), b,
+        gather_chunk(Chunk(rows, n_k, int(head[0]), int(head[1])), weights[s], VoxelSet(ijk, nq, vox.crease), b,
                      background, vis.buried, Gathered(acc, own), RowScratch(wbuf, ibuf))
 
     # compile both precisions outside the timings, on a real chunk

@@ -27,7 +27,7 @@ import zarr
 
 from pipeline import stages
 from workers import jit, parallel_lines as pl
-from workers.bundles import DirectionPairs, Voxels
+from workers.bundles import DirectionPairs, VoxelSet
 
 
 @click.command()
@@ -61,7 +61,7 @@ def main(job_dir, threads, rounds, shard_pairs):
         for p0 in shards[:1] if r == 0 else shards:
             p1 = p0 + width
             t0 = time.perf_counter()
-            streams, counts = pl.trace_pairs(nb, dims, Voxels(ijk, nq, crease), DirectionPairs(offsets, pairs), p0, p1,
+            streams, counts = pl.trace_pairs(nb, dims, VoxelSet(ijk, nq, crease), DirectionPairs(offsets, pairs), p0, p1,
                                              layout, threads)
             t1 = time.perf_counter()
             pl.voxel_major(streams, nq, DirectionPairs(offsets, pairs), p0, p1, 1 << 22, threads, solid)

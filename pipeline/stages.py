@@ -35,7 +35,7 @@ from pipeline.stores import (
 )
 from workers import jit
 from workers.bundles import (Chunk, DirectionPairs, DirectionWeights, Gathered, Octree, RowScratch, Shot, SweepTerms,
-                             Voxels)
+                             VoxelSet)
 from workers.grid import Grid, grid_for_bounds
 from workers.lines import NORMAL_SCALE, quantize_normals
 from workers.coverage import crease_normals, outline_coverage
@@ -507,7 +507,7 @@ def visibility_task(store_path, marker_dir, key, shard, start, stop, width, thre
     jit.set_threads(_worker_threads() if threads is None else threads)
     t0 = time.perf_counter()
     children, depth, dims, ijk, nq, crease, offsets, solid = _task_inputs(store_path, key)
-    hits = trace_rows(Octree(children, depth, dims), Voxels(ijk, nq, crease), offsets, start, stop, width)
+    hits = trace_rows(Octree(children, depth, dims), VoxelSet(ijk, nq, crease), offsets, start, stop, width)
     back = back_weight_rows(hits, start, nq, offsets, solid)
     arr = zarr.open_array(store_path, path="visibility/hits", mode="r+")
     if arr.attrs.get("key") != key:
@@ -648,7 +648,7 @@ def _lines_inputs(store_path, key):
     small = int(dims.max()) < 2**15
     ijk_c = ijk.astype(np.int16) if small else ijk
     nq_c = nq.astype(np.int16)
-    inputs = (neighbour_lists(Octree(children, depth, dims), Voxels(ijk, nq, crease)), dims, ijk_c, nq_c, crease,
+    inputs = (neighbour_lists(Octree(children, depth, dims), VoxelSet(ijk, nq, crease)), dims, ijk_c, nq_c, crease,
               offsets, pairs,
               axis_layouts(ijk, dims), solid)
     _TASK_INPUTS["lines"] = ((store_path, key), inputs)
@@ -666,7 +666,7 @@ def lines_task(store_path, marker_dir, key, shard, p0, p1, threads=None):
     threads = jit.set_threads(_worker_threads() if threads is None else threads)
     t0 = time.perf_counter()
     neighbours, dims, ijk, nq, crease, offsets, pairs, layout, solid = _lines_inputs(store_path, key)
-    entries, counts = trace_pairs(neighbours, dims, Voxels(ijk, nq, crease), DirectionPairs(offsets, pairs), p0, p1,
+    entries, counts = trace_pairs(neighbours, dims, VoxelSet(ijk, nq, crease), DirectionPairs(offsets, pairs), p0, p1,
                                   layout, threads)
     lines = zarr.open_array(store_path, path="visibility/lines", mode="r+")
     chunk = lines.chunks[1]
@@ -1020,11 +1020,11 @@ def _rows_sweep(job, vox, vis, method, wdir, scale, emit, rho, background, burie
         b_new = b.copy() if method == "gauss-seidel" else np.empty_like(b)
         for c, rows in _prefetched(read, n_chunks):
             if method == "gauss-seidel":
-                gauss_seidel_rows(rows, c * chunk, Voxels(vox.ijk, vox.nq, vox.crease),
+                gauss_seidel_rows(rows, c * chunk, VoxelSet(vox.ijk, vox.nq, vox.crease),
                                   DirectionWeights(vis.offsets, wdir), SweepTerms(scale, emit, rho, background, buried),
                                   b_new)
             else:
-                jacobi_rows(rows, c * chunk, Voxels(vox.ijk, vox.nq, vox.crease), DirectionWeights(vis.offsets, wdir),
+                jacobi_rows(rows, c * chunk, VoxelSet(vox.ijk, vox.nq, vox.crease), DirectionWeights(vis.offsets, wdir),
                             SweepTerms(scale, emit, rho, background, buried), b, b_new)
         return b_new
 
@@ -1131,7 +1131,7 @@ def _lines_sweep(job, vox, vis, wdir, scale, emit, rho, background, buried):
         own[...] = 0.0
 
         def visit(t, s, rows, n_k, head):
-            gather_chunk(Chunk(rows, n_k, int(head[0]), int(head[1])), weights[s], Voxels(ijk, nq, vox.crease), b,
+            gather_chunk(Chunk(rows, n_k, int(head[0]), int(head[1])), weights[s], VoxelSet(ijk, nq, vox.crease), b,
                          background, buried, Gathered(acc[t], own[t]), RowScratch(wbufs[t], ibufs[t]))
 
         chunks.run(visit)
@@ -1169,7 +1169,7 @@ def _shoot(vox, vis, wdir, scale, emit, shot, buried):
         hits = shoot_lines(vox.children, vox.depth, dims, vox.ijk, vox.nq, vox.crease, vis.offsets, batch)
         lines += int(np.count_nonzero(hits != NO_DIRECTION))
         sent += shot_irradiance(Shot(batch, hits), DirectionWeights(vis.offsets, wdir),
-                                Voxels(vox.ijk, vox.nq, vox.crease), scale, emit, area, buried, out)
+                                VoxelSet(vox.ijk, vox.nq, vox.crease), scale, emit, area, buried, out)
     power = float((emit[ids] * area[ids, None]).sum())
     share = f"{100.0 * float(sent.sum()) / power:.1f}%" if power > 0 else "none"
     return out, lines, share

@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from tests import naive
-from workers.bundles import Octree, Voxels
+from workers.bundles import Octree, VoxelSet
 from workers.lines import MISS, first_hit, line_voxels, quantize_normals
 from workers.octree import EMPTY, build_octree, depth_for, locate, morton_order, occupancy_ids
 from workers.sphere import discrete_sphere
@@ -100,7 +100,7 @@ def test_octree_walk_equals_dense_walk(seed):
         for v in offsets:
             if int(v @ nq[x]) <= 0:
                 continue
-            fast = first_hit(Octree(children, depth, dims), Voxels(ijk, nq, crease), int(x),
+            fast = first_hit(Octree(children, depth, dims), VoxelSet(ijk, nq, crease), int(x),
                              (np.int64(v[0]), np.int64(v[1]), np.int64(v[2])))
             slow = naive.first_hit(occupied, ids, ijk, nq, crease, int(x), tuple(int(c) for c in v))
             assert fast == slow, (x, v)
@@ -116,11 +116,11 @@ def test_trace_rows_layout():
     offsets, _ = discrete_sphere(4)
     counts = front_counts(nq, offsets)
     width = int(counts.max())
-    rows = trace_rows(Octree(children, depth, dims), Voxels(ijk, nq, crease), offsets, 10, 20, width)
+    rows = trace_rows(Octree(children, depth, dims), VoxelSet(ijk, nq, crease), offsets, 10, 20, width)
     for r, x in enumerate(range(10, 20)):
         front = [v for v in offsets if int(v @ nq[x]) > 0]
         assert (rows[r, len(front):] == -2).all() and (rows[r, : len(front)] >= -1).all()
-        assert rows[r, 0] == first_hit(Octree(children, depth, dims), Voxels(ijk, nq, crease), x,
+        assert rows[r, 0] == first_hit(Octree(children, depth, dims), VoxelSet(ijk, nq, crease), x,
                                        tuple(map(np.int64, front[0])))
 
 
@@ -142,7 +142,7 @@ def test_flat_floor_never_sees_itself():
     children = build_octree(ijk, depth)
     offsets, _ = discrete_sphere(12)
     width = int(front_counts(nq, offsets).max())
-    hits = trace_rows(Octree(children, depth, dims), Voxels(ijk, nq, np.zeros(len(ijk), np.int8)), offsets, 0, len(ijk),
+    hits = trace_rows(Octree(children, depth, dims), VoxelSet(ijk, nq, np.zeros(len(ijk), np.int8)), offsets, 0, len(ijk),
                       width)
     assert ((hits == MISS) | (hits == -2)).all()
 
@@ -155,7 +155,7 @@ def test_closed_box_has_no_leaks():
     children = build_octree(ijk, depth)
     offsets, _ = discrete_sphere(8)
     width = int(front_counts(nq, offsets).max())
-    hits = trace_rows(Octree(children, depth, dims), Voxels(ijk, nq, crease), offsets, 0, len(ijk), width)
+    hits = trace_rows(Octree(children, depth, dims), VoxelSet(ijk, nq, crease), offsets, 0, len(ijk), width)
     assert not (hits == MISS).any()
 
 
@@ -179,7 +179,7 @@ def test_visibility_pass_is_integer_only():
     fresh = numba.njit(first_hit.py_func)
     ijk, nq, crease = box_shell(4)
     children = build_octree(ijk, 3)
-    fresh(Octree(children, 3, np.array([6, 6, 6], np.int64)), Voxels(ijk, nq, crease), 0,
+    fresh(Octree(children, 3, np.array([6, 6, 6], np.int64)), VoxelSet(ijk, nq, crease), 0,
           (np.int64(1), np.int64(2), np.int64(3)))
     cres = fresh.overloads[fresh.signatures[0]]
     types = {str(t) for t in cres.type_annotation.typemap.values()}

@@ -22,7 +22,7 @@ from workers.parallel_lines import (
     voxel_major,
 )
 from workers.buried import back_weight_rows
-from workers.bundles import Chunk, DirectionPairs, DirectionWeights, Gathered, Octree, RowScratch, SweepTerms, Voxels
+from workers.bundles import Chunk, DirectionPairs, DirectionWeights, Gathered, Octree, RowScratch, SweepTerms, VoxelSet
 from workers.propagate import direction_weights, finish_jacobi, gather_chunk, jacobi_rows, pair_weights, weight_scales
 from workers.sphere import discrete_sphere
 from workers.visibility import front_counts
@@ -50,7 +50,7 @@ def trace_all(ijk, nq, crease, dims, offsets, threads=2):
     depth = depth_for(dims)
     children = build_octree(ijk, depth)
     pairs = direction_pairs(offsets)
-    vox = Voxels(ijk, nq, crease)
+    vox = VoxelSet(ijk, nq, crease)
     entries, counts = trace_pairs(neighbour_lists(Octree(children, depth, dims), vox), dims, vox,
                                   DirectionPairs(offsets, pairs), 0, len(pairs), axis_layouts(ijk, dims), threads)
     assert entries.shape == (len(pairs), len(ijk))
@@ -185,8 +185,8 @@ def test_thread_count_and_narrow_inputs_do_not_change_the_store():
     dims = np.array(ids.shape, np.int64)
     pairs = direction_pairs(offsets)
     children = build_octree(ijk, depth_for(dims))
-    nb = neighbour_lists(Octree(children, depth_for(dims), dims), Voxels(ijk, nq, crease))
-    narrow, counts = trace_pairs(nb, dims, Voxels(ijk.astype(np.int16), nq.astype(np.int16), crease),
+    nb = neighbour_lists(Octree(children, depth_for(dims), dims), VoxelSet(ijk, nq, crease))
+    narrow, counts = trace_pairs(nb, dims, VoxelSet(ijk.astype(np.int16), nq.astype(np.int16), crease),
                                  DirectionPairs(offsets, pairs), 0, len(pairs), axis_layouts(ijk, dims), 2)
     assert np.array_equal(one, with_ends(narrow, counts))
 
@@ -219,7 +219,7 @@ def test_parallel_pass_is_integer_only():
     offsets, _ = discrete_sphere(2)
     pairs = direction_pairs(offsets)
     children = build_octree(ijk, 3)
-    vox = Voxels(ijk, nq, crease)
+    vox = VoxelSet(ijk, nq, crease)
     nb = neighbour_lists(Octree(children, 3, dims), vox)
     for fn, args in (
         (trace_pairs, (nb, dims, vox, DirectionPairs(offsets, pairs), 0, len(pairs), layout, 1)),
@@ -262,7 +262,7 @@ def test_chunk_gather_equals_the_row_sweep():
     buried = np.where(rng.random(n) < 0.3, rng.integers(1, 3, n), 0).astype(np.int8)
     back_rows = back_weight_rows(rows, 0, nq, offsets, solid)
     want = np.empty_like(b)
-    vox = Voxels(ijk, nq, crease)
+    vox = VoxelSet(ijk, nq, crease)
     terms = SweepTerms(scale, emit, rho, background, buried)
     jacobi_rows(rows, 0, vox, DirectionWeights(offsets, wdir), terms, b, want)
     backs = []

@@ -5,7 +5,7 @@ import pytest
 
 from tests import naive
 from tests.test_lines import box_shell, random_scene
-from workers.bundles import DirectionWeights, Octree, SweepTerms, Voxels
+from workers.bundles import DirectionWeights, Octree, SweepTerms, VoxelSet
 from workers.octree import build_octree, depth_for
 from workers.propagate import direction_weights, gauss_seidel_rows, jacobi_rows, weight_scales
 from workers.sphere import discrete_sphere
@@ -19,7 +19,7 @@ def traced(ijk, nq, dims, radius, crease=None):
     offsets, solid = discrete_sphere(radius)
     width = int(front_counts(nq, offsets).max())
     crease = np.zeros(len(ijk), np.int8) if crease is None else crease
-    hits = trace_rows(Octree(children, depth, dims), Voxels(ijk, nq, crease), offsets, 0, len(ijk), width)
+    hits = trace_rows(Octree(children, depth, dims), VoxelSet(ijk, nq, crease), offsets, 0, len(ijk), width)
     return hits, offsets, solid
 
 
@@ -32,7 +32,7 @@ def solve(hits, nq, offsets, solid, emit, rho, sweeps, method, normalize=True, c
     bg = np.asarray(background, np.float64)
     b = emit.copy()
     chunk = chunk or len(hits)
-    vox = Voxels(ijk, nq, np.zeros(len(nq), np.int8))
+    vox = VoxelSet(ijk, nq, np.zeros(len(nq), np.int8))
     dirs = DirectionWeights(offsets, wdir)
     terms = SweepTerms(scale, emit, rho, bg, buried)
     for _ in range(sweeps):

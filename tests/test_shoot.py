@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from workers.buried import OPEN
-from workers.bundles import DirectionWeights, Shot, Voxels
+from workers.bundles import DirectionWeights, Shot, VoxelSet
 from workers.lines import quantize_normals
 from workers.octree import build_octree, depth_for, morton_order
 from workers.propagate import direction_weights, weight_scales
@@ -38,7 +38,7 @@ def shoot(ijk, nq, children, depth, x, radius=20, area=None):
     emit[x] = 100.0
     area = np.ones(len(ijk)) if area is None else area  # axis-aligned surfaces: one voxel^2 each
     out = np.zeros((len(ijk), 3))
-    vox = Voxels(ijk, nq, np.zeros(len(ijk), np.int8))
+    vox = VoxelSet(ijk, nq, np.zeros(len(ijk), np.int8))
     sent = shot_irradiance(Shot(ids, hits), DirectionWeights(offsets, wdir), vox, scale, emit, area,
                            np.full(len(ijk), OPEN, np.int8), out)
     return out, sent, hits

@@ -30,7 +30,7 @@ class Octree(NamedTuple):
     dims: np.ndarray
 
 
-class Voxels(NamedTuple):
+class VoxelSet(NamedTuple):
     """The surface voxels; a voxel's id is its row in each array.
 
     Fields
@@ -60,7 +60,7 @@ class Neighbours(NamedTuple):
 
 
 class AxisLayouts(NamedTuple):
-    """Voxels sorted for the line passes, once per dominant axis (``workers.parallel_lines.axis_layouts``).
+    """VoxelSet sorted for the line passes, once per dominant axis (``workers.parallel_lines.axis_layouts``).
 
     For dominant axis A (others B < C) voxels are sorted by (p_A, p_B, p_C); a
     *row* is a run of equal (p_A, p_B), a *slab* a run of equal p_A.

@@ -131,7 +131,7 @@ def _blocking_neighbour(octree, nq, x, cell, v):
 
 @kernel(inline="always")
 def voxel_at(x, vox):
-    """``(x0, x1, x2, n0, n1, n2)`` int64: voxel x's cell and integer normal (``vox``: Voxels), where its lines start."""
+    """``(x0, x1, x2, n0, n1, n2)`` int64: voxel x's cell and integer normal (``vox``: VoxelSet), where its lines start."""
     ijk, nq = vox.ijk, vox.nq
     ix = index(x)  # x >= 0: unsigned, no negative-index fix-up (workers.jit.index)
     return (np.int64(ijk[ix, 0]), np.int64(ijk[ix, 1]), np.int64(ijk[ix, 2]),
@@ -142,7 +142,7 @@ def voxel_at(x, vox):
 def own_surface(y, v, normal, cell, vox):
     """True when a line from x (centre ``cell``, integer normal ``normal``) along v passes through voxel y.
 
-    ``v``, ``normal``, ``cell``: 3-tuples of int64; ``vox``: the Voxels
+    ``v``, ``normal``, ``cell``: 3-tuples of int64; ``vox``: the VoxelSet
     (``workers.bundles``).  The own-surface rule of the module docstring: the
     line is leaving y's
     surface, y's normal is within 60 degrees of x's, and y's centre is less
@@ -197,7 +197,7 @@ def first_hit(octree, vox, x, v):
     Parameters
     ----------
     octree : Octree (``workers.bundles``); leaving ``[0, dims)`` is a miss
-    vox : Voxels, ijk and nq (N, 3) int32, crease (N,) int8
+    vox : VoxelSet, ijk and nq (N, 3) int32, crease (N,) int8
     x : int, id of the start voxel
     v : (v0, v1, v2) int64, direction (a voxel of the discrete sphere)
 

@@ -316,7 +316,7 @@ def _move_rem(code, forward, r1, r2, a, b, c):
 @kernel(inline="always")
 def _resolve(x, forward, v, link, vox, nb, frame):
     # I(x, v) from the links of x's line (see the module docstring); v: the
-    # direction, link: the next voxels along it, vox: Voxels, nb: Neighbours,
+    # direction, link: the next voxels along it, vox: VoxelSet, nb: Neighbours,
     # frame: the LineFrame of the line family
     ijk, nq, crease = vox
     nb_start = nb.start
@@ -490,7 +490,7 @@ def _facing_neighbour(x, v, nb, nq):
 def neighbour_lists(octree, vox):
     """Occupied 26-neighbours of every voxel that may block its lines, CSR: a Neighbours (``workers.bundles``).
 
-    ``octree``: the Octree; ``vox``: the Voxels (ijk, nq int32).
+    ``octree``: the Octree; ``vox``: the VoxelSet (ijk, nq int32).
 
     In scan order (d0, d1, d2 each -1, 0, 1): the order of the blocking
     neighbour's tie rule.  Neighbours with the voxel's own integer normal
@@ -552,7 +552,7 @@ def trace_pairs(neighbours, dims, vox, directions, p0, p1, layouts, threads):
     ----------
     neighbours : Neighbours, occupied 26-neighbours, from :func:`neighbour_lists`
     dims : (3,) int64 grid shape
-    vox : Voxels (``workers.bundles``): ijk, nq (N, 3) int32 (or int16), crease (N,) int8
+    vox : VoxelSet (``workers.bundles``): ijk, nq (N, 3) int32 (or int16), crease (N,) int8
     directions : DirectionPairs: offsets (D, 3) int32 directions, pairs (P, 2)
         int32 from :func:`direction_pairs`
     p0, p1 : int, the shard's pairs

@@ -154,7 +154,7 @@ def jacobi_rows(hits, row0, vox, dirs, terms, b_old, b_new):
     ----------
     hits : (rows, width) int32 visibility rows
     row0 : int, voxel id of the first row
-    vox : Voxels (``workers.bundles``): nq (N, 3) int32 integer normals,
+    vox : VoxelSet (``workers.bundles``): nq (N, 3) int32 integer normals,
         ijk (N, 3) int32 voxel coordinates (crease is not read)
     dirs : DirectionWeights: offsets (D, 3) int32, wdir (D,) float64 ``A(v) / |v|``
     terms : SweepTerms: scale (N,) float64 from :func:`weight_scales`; emit,
@@ -253,7 +253,7 @@ def gather_chunk(chunk, weights, vox, b, background, buried, gathered, scratch):
     chunk : Chunk (``workers.bundles``): rows (>= count,) int32 hit ids,
         count, x0, skip : int
     weights : PairWeights, from :func:`pair_weights`
-    vox : Voxels: nq (N, 3) int, ijk (N, 3) int32 voxel coordinates (crease is not read)
+    vox : VoxelSet: nq (N, 3) int, ijk (N, 3) int32 voxel coordinates (crease is not read)
     b : (N, 3) float64 radiosity read by this sweep
     background : (3,) float64 exitance seen by lines leaving the grid, W/m^2
     buried : (N,) int8, voxels inside a solid (``workers.buried``): every

@@ -45,7 +45,7 @@ import numpy as np
 from numba import prange
 
 from workers.buried import PARTIAL, SEALED
-from workers.bundles import Octree, Voxels
+from workers.bundles import Octree, VoxelSet
 from workers.jit import index, kernel
 from workers.lines import NO_DIRECTION, first_hit
 from workers.propagate import _escapes
@@ -68,7 +68,7 @@ def shoot_lines(children, depth, dims, ijk, nq, crease, offsets, ids):
         met, MISS, or NO_DIRECTION where ``v_d . nq_x <= 0`` (not traced).
     """
     octree = Octree(children, depth, dims)
-    vox = Voxels(ijk, nq, crease)
+    vox = VoxelSet(ijk, nq, crease)
     m = ids.shape[0]
     hits = np.full((m, offsets.shape[0]), NO_DIRECTION, np.int32)
     for r in prange(m):
@@ -143,7 +143,7 @@ def shot_irradiance(shot, dirs, vox, scale, emit, area, buried, out):
     ``shot``: a Shot (``workers.bundles``), whose ``ids`` must be OPEN voxels
     (``workers.buried``): a buried voxel's lines see itself, so the
     propagation does not shoot from one.  ``dirs``: DirectionWeights, offsets
-    and ``wdir (D,) = A(v) / |v|``; ``vox``: Voxels (ijk, nq; crease is not
+    and ``wdir (D,) = A(v) / |v|``; ``vox``: VoxelSet (ijk, nq; crease is not
     read); ``scale (N,)``: the sweeps' per-voxel factor
     (``workers.propagate.weight_scales``), so ``w = scale[x] (v . nq_x)
     wdir[d]``; ``emit (N, 3)`` W/m^2, ``area (N,)`` voxel^2, ``buried (N,)``

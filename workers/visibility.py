@@ -37,7 +37,7 @@ def trace_rows(octree, vox, offsets, start, stop, width):
     Parameters
     ----------
     octree : Octree (``workers.bundles``)
-    vox : Voxels, all of them (ids are row numbers): ijk, nq (N, 3) int32,
+    vox : VoxelSet, all of them (ids are row numbers): ijk, nq (N, 3) int32,
         crease (N,) int8 (see ``workers.lines.first_hit``)
     offsets : (D, 3) int32 discrete-sphere directions
     start, stop : int, the rows to trace
