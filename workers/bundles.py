@@ -8,6 +8,12 @@ compiles one specialisation per combination it meets.
 
 Vectors of three integers (a direction ``v``, a cell, an integer normal) are
 passed as plain 3-tuples ``(v0, v1, v2)`` of int64.
+
+numba's on-disk cache pickles the bundle classes into the index of each
+kernel that takes them, and unpickles it before checking it: renaming or
+removing a class here makes those indexes fail to load (``AttributeError:
+Can't get attribute``) until the ``*.nbi`` files in ``workers/__pycache__``
+are deleted.
 """
 
 from typing import NamedTuple
