@@ -102,8 +102,7 @@ def test_lines_partition_the_grid_and_every_prefix_is_6_connected(radius):
         v = offsets[i].astype(np.int64)
         A, B, C, a, b, c, sB, sC = line_frame(*v)
         link_lines(tuple(v), dims, layout, last, nxt, prv)
-        frame = line_frame(*v)
-        rem = np.array([remainders(tuple(p), frame) for p in ijk.astype(np.int64).tolist()])
+        rem = np.array([remainders(*p, A, B, C, a, b, c, sB, sC) for p in ijk.astype(np.int64).tolist()])
         assert (rem >= 0).all() and (rem[:, 0] < a + b).all() and (rem[:, 1] < a + c).all()
         assert (prv[nxt[nxt >= 0]] == np.flatnonzero(nxt >= 0)).all()  # links are mutual
         starts = np.flatnonzero(prv < 0)

@@ -130,28 +130,22 @@ def _blocking_neighbour(octree, nq, x, cell, v):
 
 
 @kernel(inline="always")
-def voxel_at(x, vox):
-    """``(x0, x1, x2, n0, n1, n2)`` int64: voxel x's cell and integer normal (``vox``: VoxelSet), where its lines start."""
-    ijk, nq = vox.ijk, vox.nq
+def voxel_at(x, ijk, nq):
+    """``(x0, x1, x2, n0, n1, n2)`` int64: voxel x's cell and integer normal, where its lines start."""
     ix = index(x)  # x >= 0: unsigned, no negative-index fix-up (workers.jit.index)
     return (np.int64(ijk[ix, 0]), np.int64(ijk[ix, 1]), np.int64(ijk[ix, 2]),
             np.int64(nq[ix, 0]), np.int64(nq[ix, 1]), np.int64(nq[ix, 2]))
 
 
 @kernel(inline="always")
-def own_surface(y, v, normal, cell, vox):
-    """True when a line from x (centre ``cell``, integer normal ``normal``) along v passes through voxel y.
+def own_surface(y, v0, v1, v2, n0, n1, n2, x0, x1, x2, ijk, nq):
+    """True when a line from x (centre x0..x2, integer normal n0..n2) along v passes through voxel y.
 
-    ``v``, ``normal``, ``cell``: 3-tuples of int64; ``vox``: the VoxelSet
-    (``workers.bundles``).  The own-surface rule of the module docstring: the
-    line is leaving y's
+    The own-surface rule of the module docstring: the line is leaving y's
     surface, y's normal is within 60 degrees of x's, and y's centre is less
-    than 1.5 voxels above x's tangent plane.  Shared with the parallel lines.
+    than 1.5 voxels above x's tangent plane.  Shared with the parallel lines,
+    whose per-entry path takes arrays one by one (``workers.parallel_lines._resolve``).
     """
-    ijk, nq = vox.ijk, vox.nq
-    v0, v1, v2 = v
-    n0, n1, n2 = normal
-    x0, x1, x2 = cell
     iy = index(y)  # y >= 0: unsigned, no negative-index fix-up (workers.jit.index)
     leaving = v0 * nq[iy, 0] + v1 * nq[iy, 1] + v2 * nq[iy, 2] > 0
     same = n0 * nq[iy, 0] + n1 * nq[iy, 1] + n2 * nq[iy, 2] >= _SAME_SURFACE_DOT
@@ -160,21 +154,17 @@ def own_surface(y, v, normal, cell, vox):
 
 
 @kernel(inline="always")
-def into_solid(x, y, v, anchor, vox):
+def into_solid(x, y, v0, v1, v2, a0, a1, a2, ijk, nq):
     """The hit of a line from x that meets voxel y: x where it went straight into a solid, else y.
 
     A line that meets y from behind (``v . n_y > 0``) next to its *anchor*
-    (``anchor``, a cell as a 3-tuple of int64: x, or the last voxel of x's own
-    surface it passed; within one cell, 26-neighbours) has gone straight into
-    a solid that x's surface
+    (cell a0..a2: x, or the last voxel of x's own surface it passed; within
+    one cell, 26-neighbours) has gone straight into a solid that x's surface
     touches: a wall one voxel thick, seen from the floor voxel at its foot,
     meets its far face's voxel through the edge between them, or through the
     row of floor voxels along its foot.  What the line sees is x's own side of
     that solid, so x.  Shared with the parallel lines.
     """
-    ijk, nq = vox.ijk, vox.nq
-    v0, v1, v2 = v
-    a0, a1, a2 = anchor
     iy = index(y)
     if (abs(np.int64(ijk[iy, 0]) - a0) <= 1 and abs(np.int64(ijk[iy, 1]) - a1) <= 1
             and abs(np.int64(ijk[iy, 2]) - a2) <= 1
@@ -208,7 +198,7 @@ def first_hit(octree, vox, x, v):
     children, depth, dims = octree
     ijk, nq, crease = vox
     v0, v1, v2 = v
-    x0, x1, x2, n0, n1, n2 = voxel_at(x, vox)
+    x0, x1, x2, n0, n1, n2 = voxel_at(x, ijk, nq)
     m0 = x0
     m1 = x1
     m2 = x2
@@ -230,8 +220,8 @@ def first_hit(octree, vox, x, v):
             if leaf == EMPTY and behind < (0 if crease[x] else -NORMAL_SCALE):
                 return _blocking_neighbour(octree, nq, x, (x0, x1, x2), v)
         if leaf != EMPTY and leaf != x:
-            if not own_surface(leaf, v, (n0, n1, n2), (x0, x1, x2), vox):
-                return into_solid(x, leaf, v, (a0, a1, a2), vox)
+            if not own_surface(leaf, v0, v1, v2, n0, n1, n2, x0, x1, x2, ijk, nq):
+                return into_solid(x, leaf, v0, v1, v2, a0, a1, a2, ijk, nq)
             a0, a1, a2 = np.int64(ijk[leaf, 0]), np.int64(ijk[leaf, 1]), np.int64(ijk[leaf, 2])
         # distance, along v, from the start to the far side of the current cube
         h0 = (l0 + size - 1 - x0) if v0 > 0 else (x0 - l0)

@@ -261,19 +261,16 @@ def _next_slab_keys(key, rem, grow, width):
 
 
 @kernel(inline="always")
-def remainders(p, frame):
+def remainders(p0, p1, p2, A, B, C, a, b, c, sB, sC):
     """``r1, r2``: the remainders of cell p's two line keys (``0 <= r1 < a + b``, ``0 <= r2 < a + c``).
 
-    ``p``: the cell, a 3-tuple of int64; ``frame``: the LineFrame of the
-    direction.  ``g1 = b u_A - a u_B = (a + b) k1 + r1``, ``g2 = c u_A - a u_C
-    = (a + c) k2 + r2`` (floor division), from which :func:`_next_code` walks
-    the line cell by cell.  Computed here, by two divisions, rather than kept
-    by the linking pass: only the walk near x needs them, and few entries
-    walk, while keeping them would cost a write at random per voxel and
-    direction pair.
+    ``g1 = b u_A - a u_B = (a + b) k1 + r1``, ``g2 = c u_A - a u_C = (a + c)
+    k2 + r2`` (floor division), from which :func:`_next_code` walks the
+    line cell by cell.  Computed here, by two divisions, rather than kept by
+    the linking pass: only the walk near x needs them, and few entries walk,
+    while keeping them would cost a write at random per voxel and direction
+    pair.
     """
-    p0, p1, p2 = p
-    A, B, C, a, b, c, sB, sC = frame
     pA = p0 if A == 0 else (p1 if A == 1 else p2)
     pB = p0 if B == 0 else (p1 if B == 1 else p2)
     pC = p0 if C == 0 else (p1 if C == 1 else p2)
@@ -314,15 +311,17 @@ def _move_rem(code, forward, r1, r2, a, b, c):
 
 
 @kernel(inline="always")
-def _resolve(x, forward, v, link, vox, nb, frame):
-    # I(x, v) from the links of x's line (see the module docstring); v: the
-    # direction, link: the next voxels along it, vox: VoxelSet, nb: Neighbours,
-    # frame: the LineFrame of the line family
-    ijk, nq, crease = vox
-    nb_start = nb.start
-    A, B, C, a, b, c, sB, sC = frame
+def _resolve(x, forward, v0, v1, v2, link, ijk, nq, crease, nb_start, nb_ids, A, B, C, a, b, c, sB, sC):
+    # I(x, v) from the links of x's line (see the module docstring).
+    #
+    # This and the helpers it inlines (_chase, _seen, _flagged,
+    # _frame_offset, _facing_neighbour, remainders, workers.lines.voxel_at,
+    # own_surface, into_solid) run once per entry of the store and take their
+    # arrays and scalars one by one, not as bundles (workers.bundles): arrays
+    # in a tuple passed through these inlined calls made the trace about
+    # twice as slow (bench/trace.py).
     ix = index(x)
-    x0, x1, x2, n0, n1, n2 = voxel_at(x, vox)
+    x0, x1, x2, n0, n1, n2 = voxel_at(x, ijk, nq)
     y = link[ix]
     # Near x, walk the line cell by cell: a cell of a line can lie up to
     # about a voxel off the continuous line, so near a crease or a wall's edge
@@ -342,7 +341,7 @@ def _resolve(x, forward, v, link, vox, nb, frame):
     threshold = r1 = r2 = nA = nB = nC = np.int64(0)
     if walk:
         threshold = np.int64(0 if crease[ix] else -NORMAL_SCALE)
-        r1, r2 = remainders((x0, x1, x2), frame)
+        r1, r2 = remainders(x0, x1, x2, A, B, C, a, b, c, sB, sC)
         # In the line's frame (u = s * p: A, B, C with v's signs), where a step
         # is +-1 on one axis (or +-(B - C)).  nA, nB, nC: x's normal in that frame.
         nA = n0 if A == 0 else (n1 if A == 1 else n2)
@@ -371,7 +370,7 @@ def _resolve(x, forward, v, link, vox, nb, frame):
         beyond = 2 * (e1 + e2 - vn) > -threshold * a
         walk = beyond or 2 * (depth + e2) > -threshold * a
     if not walk:
-        return _chase(x, y, v, (n0, n1, n2), (x0, x1, x2), (x0, x1, x2), link, vox)
+        return _chase(x, y, v0, v1, v2, n0, n1, n2, x0, x1, x2, x0, x1, x2, link, ijk, nq)
     g = 1 if forward else -1
     searched = False
     a0, a1, a2 = x0, x1, x2  # the last voxel of x's own surface passed (workers.lines.into_solid)
@@ -381,7 +380,7 @@ def _resolve(x, forward, v, link, vox, nb, frame):
     pA = 0
     pB = 0
     pC = 0
-    yA, yB, yC = _frame_offset(y, ijk, (x0, x1, x2), frame)
+    yA, yB, yC = _frame_offset(y, ijk, x0, x1, x2, A, B, C, sB, sC)
     while True:
         code = _next_code(r1, r2, a, b, c, forward)
         r1, r2 = _move_rem(code, forward, r1, r2, a, b, c)
@@ -399,66 +398,61 @@ def _resolve(x, forward, v, link, vox, nb, frame):
         if abs(dA - pA) > 1 or abs(dB - pB) > 1 or abs(dC - pC) > 1:
             break
         if y >= 0 and dA == yA and dB == yB and dC == yC:
-            if not own_surface(y, v, (n0, n1, n2), (x0, x1, x2), vox):
-                return _seen(x, y, v, (a0, a1, a2), vox)
+            if not own_surface(y, v0, v1, v2, n0, n1, n2, x0, x1, x2, ijk, nq):
+                return _seen(x, y, v0, v1, v2, a0, a1, a2, ijk, nq)
             iy = index(y)
             a0, a1, a2 = np.int64(ijk[iy, 0]), np.int64(ijk[iy, 1]), np.int64(ijk[iy, 2])
             y = link[iy]
-            yA, yB, yC = _frame_offset(y, ijk, (x0, x1, x2), frame)
+            yA, yB, yC = _frame_offset(y, ijk, x0, x1, x2, A, B, C, sB, sC)
             pA = dA
             pB = dB
             pC = dC
         elif not searched and 2 * (dA * nA + dB * nB + dC * nC) < threshold:
             searched = True
-            blocker = _facing_neighbour(x, v, nb, nq)
+            blocker = _facing_neighbour(x, v0, v1, v2, nb_start, nb_ids, nq)
             if blocker >= 0:
                 return blocker
-    return _chase(x, y, v, (n0, n1, n2), (x0, x1, x2), (a0, a1, a2), link, vox)
+    return _chase(x, y, v0, v1, v2, n0, n1, n2, x0, x1, x2, a0, a1, a2, link, ijk, nq)
 
 
 @kernel(inline="always")
-def _chase(x, y, v, normal, cell, anchor, link, vox):
+def _chase(x, y, v0, v1, v2, n0, n1, n2, x0, x1, x2, a0, a1, a2, link, ijk, nq):
     # The first voxel from y on (y included) along the links that is not on
-    # the own surface of x (``cell``, ``normal``), MISS past the line's end;
-    # anchor: the last own-surface voxel passed so far (x to begin with).
-    ijk = vox.ijk
-    a0, a1, a2 = anchor
+    # the own surface of x (cell x0..x2, normal n0..n2), MISS past the line's
+    # end; a0..a2: the last own-surface voxel passed so far (x to begin with).
     while y >= 0:
         iy = index(y)
-        if not own_surface(y, v, normal, cell, vox):
-            return _seen(x, y, v, (a0, a1, a2), vox)
+        if not own_surface(y, v0, v1, v2, n0, n1, n2, x0, x1, x2, ijk, nq):
+            return _seen(x, y, v0, v1, v2, a0, a1, a2, ijk, nq)
         a0, a1, a2 = np.int64(ijk[iy, 0]), np.int64(ijk[iy, 1]), np.int64(ijk[iy, 2])
         y = link[iy]
     return MISS
 
 
 @kernel(inline="always")
-def _seen(x, y, v, anchor, vox):
+def _seen(x, y, v0, v1, v2, a0, a1, a2, ijk, nq):
     # the entry for a line from x that meets y: x itself where it went straight
     # into a solid (workers.lines.into_solid), else y; flagged if met from
     # behind, x included (v . n_x > 0: the buried rule counts it as the back
     # hit it was, as the walk's rows do)
-    return _flagged(into_solid(x, y, v, anchor, vox), v, vox.nq)
+    return _flagged(into_solid(x, y, v0, v1, v2, a0, a1, a2, ijk, nq), v0, v1, v2, nq)
 
 
 @kernel(inline="always")
-def _flagged(y, v, nq):
+def _flagged(y, v0, v1, v2, nq):
     # hit y >= 0 of a line along v, with BACK_HIT set where the line meets it
     # from behind (workers.buried.is_back; n_y was just read by the
     # own-surface test: in cache).  The flag is shifted in, not set in a
     # branch: a branch here costs the trace about what the flag saves in
     # voxel_major (bench/trace.py).
-    v0, v1, v2 = v
     return y | (np.int64(is_back(v0, v1, v2, nq, y)) << BACK_SHIFT)
 
 
 @kernel(inline="always")
-def _frame_offset(y, ijk, cell, frame):
-    # ijk[y] - cell in the line's frame (0s for y < 0: never compared then)
+def _frame_offset(y, ijk, x0, x1, x2, A, B, C, sB, sC):
+    # ijk[y] - x in the line's frame (0s for y < 0: never compared then)
     if y < 0:
         return np.int64(0), np.int64(0), np.int64(0)
-    x0, x1, x2 = cell
-    A, B, C, sB, sC = frame.A, frame.B, frame.C, frame.sB, frame.sC
     iy = index(y)
     e0 = np.int64(ijk[iy, 0]) - x0
     e1 = np.int64(ijk[iy, 1]) - x1
@@ -470,11 +464,9 @@ def _frame_offset(y, ijk, cell, frame):
 
 
 @kernel(inline="always")
-def _facing_neighbour(x, v, nb, nq):
-    # the occupied 26-neighbour of x (nb: Neighbours) that faces the line most
-    # squarely (smallest v . n_y < 0, first in scan order on ties), -1 if none
-    v0, v1, v2 = v
-    nb_start, nb_ids = nb
+def _facing_neighbour(x, v0, v1, v2, nb_start, nb_ids, nq):
+    # the occupied 26-neighbour of x that faces the line most squarely
+    # (smallest v . n_y < 0, first in scan order on ties), -1 if none
     best = -1
     best_dot = np.int64(0)
     for k in range(nb_start[x], nb_start[x + 1]):
@@ -570,7 +562,8 @@ def trace_pairs(neighbours, dims, vox, directions, p0, p1, layouts, threads):
     counts : (p1 - p0, 2) int64, the entries of v and of -v (front voxels
         ``v . nq > 0`` and ``< 0``) of each pair
     """
-    nq = vox.nq
+    ijk, nq, crease = vox
+    nb_start, nb_ids = neighbours
     offsets, pairs = directions
     n = nq.shape[0]
     npairs = p1 - p0
@@ -586,7 +579,7 @@ def trace_pairs(neighbours, dims, vox, directions, p0, p1, layouts, threads):
             v0 = np.int64(offsets[d, 0])
             v1 = np.int64(offsets[d, 1])
             v2 = np.int64(offsets[d, 2])
-            frame = line_frame(v0, v1, v2)
+            A, B, C, a, b, c, sB, sC = line_frame(v0, v1, v2)
             link_lines((v0, v1, v2), dims, layouts, last, nxt, prv)
             pos = 0
             front = 0
@@ -594,12 +587,14 @@ def trace_pairs(neighbours, dims, vox, directions, p0, p1, layouts, threads):
                 ix = index(x)
                 dot = v0 * nq[ix, 0] + v1 * nq[ix, 1] + v2 * nq[ix, 2]
                 if dot > 0:
-                    h = _resolve(x, True, (v0, v1, v2), nxt, vox, neighbours, frame)
+                    h = _resolve(x, True, v0, v1, v2, nxt, ijk, nq, crease, nb_start, nb_ids, A, B, C,
+                                 a, b, c, sB, sC)
                     entries[j, index(pos)] = h
                     pos += 1
                     front += 1
                 elif dot < 0:
-                    h = _resolve(x, False, (-v0, -v1, -v2), prv, vox, neighbours, frame)
+                    h = _resolve(x, False, -v0, -v1, -v2, prv, ijk, nq, crease, nb_start, nb_ids, A, B, C,
+                                 a, b, c, sB, sC)
                     entries[j, index(pos)] = h
                     pos += 1
             counts[j, 0] = front

@@ -93,13 +93,10 @@ def _escapes(x, y, s0, s1, s2, nq, ijk):
 
 
 @kernel(inline="always")
-def _gather(hits, r, x, vox, dirs, terms, b):
+def _gather(hits, r, x, nq, ijk, offsets, wdir, b, background, buried):
     # sum_j w_j(x) B(I(x, v_j)) over the lines that keep their hits, and the
     # weight of those that see x itself by the buried rule (workers.buried);
     # both without the per-voxel factor
-    ijk, nq = vox.ijk, vox.nq
-    offsets, wdir = dirs
-    background, buried = terms.background, terms.buried
     a0 = 0.0
     a1 = 0.0
     a2 = 0.0
@@ -137,11 +134,13 @@ def _solve_own(e, rho, s, a, own):
 
 
 @kernel(inline="always")
-def _update(hits, r, x, vox, dirs, terms, b):
-    # the right-hand side of equation (3) for voxel x, row r of the chunk
-    emit, rho = terms.emit, terms.rho
-    a0, a1, a2, own = _gather(hits, r, x, vox, dirs, terms, b)
-    s = terms.scale[x]
+def _update(hits, r, x, nq, ijk, offsets, wdir, scale, emit, rho, b, background, buried):
+    # the right-hand side of equation (3) for voxel x, row r of the chunk.
+    # This and _gather run once per row and take their arrays one by one, not
+    # as bundles (workers.bundles): arrays in a tuple passed through these
+    # inlined calls made the sweeps clearly slower.
+    a0, a1, a2, own = _gather(hits, r, x, nq, ijk, offsets, wdir, b, background, buried)
+    s = scale[x]
     return (_solve_own(emit[x, 0], rho[x, 0], s, a0, own), _solve_own(emit[x, 1], rho[x, 1], s, a1, own),
             _solve_own(emit[x, 2], rho[x, 2], s, a2, own))
 
@@ -169,11 +168,14 @@ def jacobi_rows(hits, row0, vox, dirs, terms, b_old, b_new):
     -------
     float : largest absolute change of B over these rows.
     """
+    ijk, nq = vox.ijk, vox.nq
+    offsets, wdir = dirs
+    scale, emit, rho, background, buried = terms
     rows = hits.shape[0]
     change = np.zeros(rows, np.float64)
     for r in prange(rows):
         x = row0 + r
-        n0, n1, n2 = _update(hits, r, x, vox, dirs, terms, b_old)
+        n0, n1, n2 = _update(hits, r, x, nq, ijk, offsets, wdir, scale, emit, rho, b_old, background, buried)
         change[r] = max(abs(n0 - b_old[x, 0]), abs(n1 - b_old[x, 1]), abs(n2 - b_old[x, 2]))
         b_new[x, 0] = n0
         b_new[x, 1] = n1
@@ -189,10 +191,13 @@ def gauss_seidel_rows(hits, row0, vox, dirs, terms, b):
     place: voxel x already sees the new values of the voxels before it.  Kept
     sequential so the result does not depend on thread scheduling.
     """
+    ijk, nq = vox.ijk, vox.nq
+    offsets, wdir = dirs
+    scale, emit, rho, background, buried = terms
     worst = 0.0
     for r in range(hits.shape[0]):
         x = row0 + r
-        n0, n1, n2 = _update(hits, r, x, vox, dirs, terms, b)
+        n0, n1, n2 = _update(hits, r, x, nq, ijk, offsets, wdir, scale, emit, rho, b, background, buried)
         worst = max(worst, abs(n0 - b[x, 0]), abs(n1 - b[x, 1]), abs(n2 - b[x, 2]))
         b[x, 0] = n0
         b[x, 1] = n1
