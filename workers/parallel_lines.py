@@ -317,9 +317,9 @@ def _resolve(x, forward, v0, v1, v2, link, ijk, nq, crease, nb_start, nb_ids, A,
     # This and the helpers it inlines (_chase, _seen, _flagged,
     # _frame_offset, _facing_neighbour, remainders, workers.lines.voxel_at,
     # own_surface, into_solid) run once per entry of the store and take their
-    # arrays and scalars one by one, not as bundles (workers.bundles): arrays
-    # in a tuple passed through these inlined calls made the trace about
-    # twice as slow (bench/trace.py).
+    # arrays and scalars one by one, not as bundles (workers.bundles): in
+    # this loop numba's code for arrays reached through a tuple costs time
+    # (the trace's speed: bench/trace.py).
     ix = index(x)
     x0, x1, x2, n0, n1, n2 = voxel_at(x, ijk, nq)
     y = link[ix]

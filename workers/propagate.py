@@ -137,8 +137,8 @@ def _solve_own(e, rho, s, a, own):
 def _update(hits, r, x, nq, ijk, offsets, wdir, scale, emit, rho, b, background, buried):
     # the right-hand side of equation (3) for voxel x, row r of the chunk.
     # This and _gather run once per row and take their arrays one by one, not
-    # as bundles (workers.bundles): arrays in a tuple passed through these
-    # inlined calls made the sweeps clearly slower.
+    # as bundles (workers.bundles): in this loop numba's code for arrays
+    # reached through a tuple costs time.
     a0, a1, a2, own = _gather(hits, r, x, nq, ijk, offsets, wdir, b, background, buried)
     s = scale[x]
     return (_solve_own(emit[x, 0], rho[x, 0], s, a0, own), _solve_own(emit[x, 1], rho[x, 1], s, a1, own),
