@@ -26,21 +26,26 @@ import numpy as np
 
 from bench.report import Transcript, command_line, fenced, write_docs
 from pipeline import schema
-from pipeline import stages
+from pipeline.chunks import blosc_for, chunk_path, read_into_reused
 from pipeline.config import load_config
+from pipeline.stages.parallel import line_chunks
+from pipeline.stages.visibility import visibility_stage
+from pipeline.stages.voxelize import voxelize_stage
 from pipeline.stores import JobDir
 from workers import jit
+from workers.bundles import Chunk, Gathered, RowScratch, VoxelSet
 from workers.propagate import direction_weights, gather_chunk, pair_weights
+from workers.sphere import direction_solid_angles
 
 
-def time_parts(pick, rounds, *, folder, local, codec, out, gather, b64, b32):
+def time_parts(pick, rounds, *, store, local, codec, out, gather, b64, b32):
     """Seconds of each part over ``rounds`` rounds of the sampled chunks, and the entries of one round."""
     t = dict.fromkeys(["read", "decode", "gather float64", "gather float32", "gather, hits in L1"], 0.0)
     entries = sum(n_k for _, _, n_k in pick)
     for r in range(rounds):
         for s, k, n_k in pick:
             t0 = time.perf_counter()
-            raw = stages._read_into_reused(folder / str(s) / str(k), local)
+            raw = read_into_reused(chunk_path(store, schema.VISIBILITY_LINES, (s, k)), local)
             t1 = time.perf_counter()
             codec.decode(raw, out=out)
             t2 = time.perf_counter()
@@ -67,21 +72,21 @@ def main(job_dir, chunks, rounds, write_docs_too):
     jit.set_threads(1)
     job = JobDir(job_dir)
     config = load_config(job.config_path)
-    vox = stages.voxelize_stage(config, job, False)
-    vis = stages.parallel_visibility_stage(config, job, vox, None, False)
+    vox = voxelize_stage(config, job, False)
+    vis = visibility_stage(config, job, vox, None, False)
     if vis.method != "parallel":
         raise click.UsageError(f"{job_dir}: not a parallel-lines job")
-    solid = stages.direction_solid_angles(vis.offsets, vis.solid_angle, config.propagation.direction_weights)
+    solid = direction_solid_angles(vis.offsets, vis.solid_angle, config.propagation.direction_weights)
     wdir = direction_weights(vis.offsets, solid)
     lines = job.open_store()[schema.VISIBILITY_LINES.name]
-    codec = stages._blosc_for(lines)
+    codec = blosc_for(lines)
     if codec is None:
         raise click.UsageError(f"{job_dir}: visibility/lines is not stored with Blosc alone")
-    pps, chunk = vis.pairs_per_shard, lines.chunks[1]
-    shards, work = stages.line_chunks(vis, chunk)
+    pps, chunk = vis.layout.pairs_per_shard, lines.chunks[1]
+    shards, work = line_chunks(vis.layout, chunk)
     total_entries = sum(n_k for _, _, n_k in work)
     pick = [work[i] for i in np.linspace(0, len(work) - 1, min(chunks, len(work))).astype(int)]
-    folder = job.store_path / "visibility" / "lines" / "c"
+    store = job.store_path
     print(f"machine: {platform.processor() or platform.machine()}, {len(os.sched_getaffinity(0))} cores, "
           f"python {platform.python_version()}")
     about = (f"Job `{job_dir}`: N = {vox.n:,}, {total_entries:,} entries in {len(work)} chunks of {chunk:,}; "
@@ -97,20 +102,20 @@ def main(job_dir, chunks, rounds, write_docs_too):
     local = types.SimpleNamespace(buf=None)
     wbuf, ibuf = np.empty(max(1, pps)), np.empty(max(1, pps), np.int64)
     background = np.zeros(3)
-    weights = {s: pair_weights(vis.pairs, *shards[s], vis.offsets, wdir) for s in {s for s, _, _ in pick}}
+    weights = {s: pair_weights(vis.layout.pairs, *shards[s], vis.offsets, wdir) for s in {s for s, _, _ in pick}}
 
     def gather(rows, s, k, n_k, b):
-        head = vis.heads[s, k]
-        gather_chunk(rows, n_k, int(head[0]), int(head[1]), *weights[s], nq, ijk, b, background, vis.buried, acc, own,
-                     wbuf, ibuf)
+        head = vis.layout.heads[s, k]
+        gather_chunk(Chunk(rows, n_k, int(head[0]), int(head[1])), weights[s], VoxelSet(ijk, nq, vox.crease), b,
+                     background, vis.buried, Gathered(acc, own), RowScratch(wbuf, ibuf))
 
     # compile both precisions outside the timings, on a real chunk
     s, k, n_k = pick[0]
-    codec.decode(stages._read_into_reused(folder / str(s) / str(k), local), out=out)
+    codec.decode(read_into_reused(chunk_path(store, schema.VISIBILITY_LINES, (s, k)), local), out=out)
     for b in (b64, b32):
         gather(out, s, k, min(n_k, 1000), b)
 
-    t, entries = time_parts(pick, rounds, folder=folder, local=local, codec=codec, out=out, gather=gather,
+    t, entries = time_parts(pick, rounds, store=store, local=local, codec=codec, out=out, gather=gather,
                             b64=b64, b32=b32)
     ns = {name: v / (rounds * entries) * 1e9 for name, v in t.items()}
     cores = len(os.sched_getaffinity(0))

@@ -24,8 +24,10 @@ import zarr
 
 from bench.report import Transcript, command_line, fenced, write_docs
 from pipeline import schema
-from pipeline import stages
+from pipeline.stages.parallel import PARALLEL
+from pipeline.stages.visibility import task_inputs
 from workers import jit, parallel_lines as pl
+from workers.bundles import DirectionPairs, VoxelSet
 
 
 @click.command()
@@ -43,7 +45,7 @@ def main(job_dir, threads, rounds, shard_pairs, write_docs_too):
         raise click.UsageError(f"{job_dir}: not a parallel-lines job")
     key = group[schema.VISIBILITY_LINES.name].attrs["key"]
     width = shard_pairs or int(group[schema.VISIBILITY_LINES.name].attrs["pairs_per_shard"])
-    nb, dims, ijk, nq, crease, offsets, pairs, layout, solid = stages._lines_inputs(store, key)
+    nb, dims, ijk, nq, crease, offsets, pairs, layout, solid = task_inputs(PARALLEL, store, key)
     axis = np.array([pl.line_frame(*offsets[pairs[j, 0]].astype(np.int64))[0] for j in range(len(pairs))])
     shards = []
     for a in range(3):
@@ -61,9 +63,10 @@ def main(job_dir, threads, rounds, shard_pairs, write_docs_too):
         for p0 in shards[:1] if r == 0 else shards:
             p1 = p0 + width
             t0 = time.perf_counter()
-            streams, counts = pl.trace_pairs(*nb, dims, ijk, nq, crease, offsets, pairs, p0, p1, *layout, threads)
+            streams, counts = pl.trace_pairs(nb, dims, VoxelSet(ijk, nq, crease), DirectionPairs(offsets, pairs), p0, p1,
+                                             layout, threads)
             t1 = time.perf_counter()
-            pl.voxel_major(streams, nq, offsets, pairs, p0, p1, 1 << 22, threads, solid)
+            pl.voxel_major(streams, nq, DirectionPairs(offsets, pairs), p0, p1, 1 << 22, threads, solid)
             t2 = time.perf_counter()
             if r:
                 for name, dt in zip(t, (t1 - t0, t2 - t1)):

@@ -6,6 +6,7 @@ import pytest
 from pipeline.stages.sweeps import SweepInputs, rows_sweep
 from tests import naive
 from tests.test_lines import box_shell, random_scene
+from workers.bundles import Octree, VoxelSet
 from workers.octree import build_octree, depth_for
 from workers.propagate import direction_weights, weight_scales
 from workers.sphere import discrete_sphere
@@ -19,7 +20,7 @@ def traced(ijk, nq, dims, radius, crease=None):
     offsets, solid = discrete_sphere(radius)
     width = int(front_counts(nq, offsets).max())
     crease = np.zeros(len(ijk), np.int8) if crease is None else crease
-    hits = trace_rows(children, depth, dims, ijk, nq, crease, offsets, 0, len(ijk), width)
+    hits = trace_rows(Octree(children, depth, dims), VoxelSet(ijk, nq, crease), offsets, 0, len(ijk), width)
     return hits, offsets, solid
 
 

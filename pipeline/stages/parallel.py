@@ -22,6 +22,7 @@ from pipeline.chunks import RowChunks, fsync_chunks
 from pipeline.stages.sweeps import lines_sweep
 from pipeline.stages.visibility import ShardPlan, TaskInputs, open_for_shard
 from pipeline.stores import create_back_weight, create_lines, write_array
+from workers.bundles import DirectionPairs, Octree, VoxelSet
 from workers.parallel_lines import (
     BACK_HIT,
     axis_layouts,
@@ -141,7 +142,7 @@ class ParallelMethod:
         # and normal scale both fit) halve that memory traffic, and the pass is
         # memory-bound at the paper's scale.
         small = int(t.dims.max()) < 2**15
-        return LinesInputs(neighbour_lists(t.children, t.depth, t.dims, t.ijk, t.nq), t.dims,
+        return LinesInputs(neighbour_lists(Octree(t.children, t.depth, t.dims), VoxelSet(t.ijk, t.nq, t.crease)), t.dims,
                            t.ijk.astype(np.int16) if small else t.ijk, t.nq.astype(np.int16), t.crease, t.offsets, pairs,
                            axis_layouts(t.ijk, t.dims), t.solid)
 
@@ -149,11 +150,12 @@ class ParallelMethod:
         p0, p1 = args
         t = inputs
         t0 = time.perf_counter()
-        entries, counts = trace_pairs(*t.neighbours, t.dims, t.ijk, t.nq, t.crease, t.offsets, t.pairs, p0, p1,
-                                      *t.layout, threads)
+        directions = DirectionPairs(t.offsets, t.pairs)
+        entries, counts = trace_pairs(t.neighbours, t.dims, VoxelSet(t.ijk, t.nq, t.crease), directions, p0, p1,
+                                      t.layout, threads)
         lines = open_for_shard(store_path, schema.VISIBILITY_LINES, key, shard)
         chunk = lines.chunks[1]
-        rows, heads, back = voxel_major(entries, t.nq, t.offsets, t.pairs, p0, p1, chunk, threads, t.solid)
+        rows, heads, back = voxel_major(entries, t.nq, directions, p0, p1, chunk, threads, t.solid)
         del entries
         total = len(rows)
         t1 = time.perf_counter()

@@ -12,6 +12,7 @@ from pipeline.progress import say
 from pipeline.stages.voxelize import Voxels
 from pipeline.stores import JobDir
 from workers import jit
+from workers.bundles import Octree
 
 
 def render_stage(config: JobConfig, job: JobDir, vox: Voxels, b: np.ndarray, verbose=True):
@@ -27,7 +28,7 @@ def render_stage(config: JobConfig, job: JobDir, vox: Voxels, b: np.ndarray, ver
         t0 = time.perf_counter()
         origin, dirs = camera_rays(cam.position, cam.look_at, cam.up, cam.fov, cam.width, cam.height)
         img = render(
-            vox.children, vox.depth, np.array(vox.grid.dims, np.int64), np.array(vox.grid.origin), vox.grid.h,
+            Octree(vox.children, vox.depth, np.array(vox.grid.dims, np.int64)), np.array(vox.grid.origin), vox.grid.h,
             radiance, vox.normal, origin, dirs, background,
         )
         exr = job.images / f"{cam.name}.exr"

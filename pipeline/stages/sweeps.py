@@ -14,6 +14,7 @@ from typing import NamedTuple
 import numpy as np
 
 from pipeline.chunks import prefetched
+from workers.bundles import Chunk, DirectionWeights, Gathered, RowScratch, SweepTerms, VoxelSet
 from workers.propagate import finish_jacobi, gather_chunk, gauss_seidel_rows, jacobi_rows, pair_weights
 
 
@@ -38,6 +39,9 @@ def rows_sweep(read, n_chunks, chunk, method, inputs: SweepInputs):
     next chunk is read in a thread while the kernel gathers over this one.
     """
     t = inputs
+    vox = VoxelSet(t.ijk, t.nq, np.zeros(len(t.nq), np.int8))
+    dirs = DirectionWeights(t.offsets, t.wdir)
+    terms = SweepTerms(t.scale, t.emit, t.rho, t.background, t.buried)
 
     def sweep(b):
         # Gauss-Seidel updates in place, but into a copy: callers keep the
@@ -45,11 +49,9 @@ def rows_sweep(read, n_chunks, chunk, method, inputs: SweepInputs):
         b_new = b.copy() if method == "gauss-seidel" else np.empty_like(b)
         for c, rows in prefetched(read, n_chunks):
             if method == "gauss-seidel":
-                gauss_seidel_rows(rows, c * chunk, t.nq, t.ijk, t.offsets, t.wdir, t.scale, t.emit, t.rho, t.background,
-                                  t.buried, b_new)
+                gauss_seidel_rows(rows, c * chunk, vox, dirs, terms, b_new)
             else:
-                jacobi_rows(rows, c * chunk, t.nq, t.ijk, t.offsets, t.wdir, t.scale, t.emit, t.rho, t.background,
-                            t.buried, b, b_new)
+                jacobi_rows(rows, c * chunk, vox, dirs, terms, b, b_new)
         return b_new
 
     return sweep
@@ -75,6 +77,7 @@ def lines_sweep(reader, shards, pairs, heads, inputs: SweepInputs):
     ijk = np.ascontiguousarray(t.ijk)  # read only on the rows of voxels at a solid's foot
     wbufs = [np.empty(max(1, pps), np.float64) for _ in range(threads)]  # a row's weights
     ibufs = [np.empty(max(1, pps), np.int64) for _ in range(threads)]  # and the pair of each entry
+    vox = VoxelSet(ijk, nq, np.zeros(n, np.int8))
 
     def sweep(b):
         acc[...] = 0.0
@@ -82,10 +85,9 @@ def lines_sweep(reader, shards, pairs, heads, inputs: SweepInputs):
 
         def visit(th, i, s, rows):
             _, k, n_k = reader.work[i]
-            vv, ww = weights[s]
             head = heads[s, k]
-            gather_chunk(rows, n_k, int(head[0]), int(head[1]), vv, ww, nq, ijk, b, t.background, t.buried, acc[th],
-                         own[th], wbufs[th], ibufs[th])
+            gather_chunk(Chunk(rows, n_k, int(head[0]), int(head[1])), weights[s], vox, b, t.background, t.buried,
+                         Gathered(acc[th], own[th]), RowScratch(wbufs[th], ibufs[th]))
 
         reader.run(visit)
         b_new = np.empty_like(b)

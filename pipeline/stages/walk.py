@@ -19,6 +19,7 @@ from pipeline.stages.sweeps import rows_sweep
 from pipeline.stages.visibility import ShardPlan, open_for_shard, shard_ranges
 from pipeline.stores import create_back_weight, create_visibility
 from workers.buried import back_weight_rows
+from workers.bundles import Octree, VoxelSet
 from workers.visibility import front_counts, trace_rows
 
 
@@ -68,7 +69,7 @@ class WalkMethod:
     def trace(self, store_path, key, shard, args, inputs, threads):
         start, stop, width = args
         t = inputs
-        hits = trace_rows(t.children, t.depth, t.dims, t.ijk, t.nq, t.crease, t.offsets, start, stop, width)
+        hits = trace_rows(Octree(t.children, t.depth, t.dims), VoxelSet(t.ijk, t.nq, t.crease), t.offsets, start, stop, width)
         back = back_weight_rows(hits, start, t.nq, t.offsets, t.solid)
         arr = open_for_shard(store_path, schema.VISIBILITY_HITS, key, shard)
         arr[start:stop] = hits
