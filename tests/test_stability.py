@@ -1,4 +1,9 @@
-"""Numerical stability on hard cases (issue 3, part 2), through the real pipeline."""
+"""Numerical stability on hard cases, through the real pipeline.
+
+Every case here is a whole job through a dask LocalCluster, so the module is in the
+slow tier; the kernels they exercise are checked against their naive references in
+the fast tier (test_lines, test_parallel_lines, test_propagate, ...).
+"""
 
 
 import warnings
@@ -16,6 +21,8 @@ from pipeline.stores import JobDir, visibility_rows
 from reference.scenes import received_and_exact, small_light_job
 from reference.scenes import run_job as job
 from workers.silhouette import open_sides
+
+pytestmark = pytest.mark.slow
 
 
 def box_mesh(path, lo=(0, 0, 0), hi=(1, 1, 1), inward=True):
