@@ -1,11 +1,11 @@
-"""Analytic cases through the whole pipeline: form factors and a sphere interior (issue 3).
+"""Analytic cases through the whole pipeline: form factors and a sphere interior.
 
 The scenes, the closed forms and the measurements are in ``reference/scenes.py``;
-``bench/analytic.py`` sweeps resolution and R over the same cases and prints
-the convergence tables the bounds below come from.  Each bound states the
-error measured at its setting (2-core VM, the code of the bench run), with a
-margin of about one percentage point: a change of either error component
-(see below) by that much fails the test.
+``python -m bench.analytic`` sweeps resolution and R over the same cases and
+prints the convergence tables the bounds below come from (docs/accuracy.md,
+*Analytic cases*).  Each bound states the error the bench measures at its
+setting, with a margin of about one percentage point: a change of either error
+component (see below) by that much fails the test.
 
 Two error components make up the form-factor error:
 
@@ -20,8 +20,7 @@ Two error components make up the form-factor error:
   layer is one voxel thick, and a line that crosses its rim cells' side
   faces sees it.
 
-With the face weights the two have opposite signs and partly cancel (the
-bounds before Voronoi weights were a point lower for that reason only); with
+With the face weights the two have opposite signs and partly cancel; with
 Voronoi weights the voxel error is what remains, and it falls with h.
 """
 

@@ -140,9 +140,8 @@ def test_trace_pairs_equals_the_definition(seed):
     pairs, counts, _, got = trace_all(ijk, nq, crease, ids.shape, offsets)
     occupied = ids >= 0
     checked = 0
-    # the naive walk is plain Python (about 40 s a scene for all 67 pairs):
-    # every fourth pair on one scene, every sixth on the others (the suite's
-    # time on 2 cores: about 25 s less than every second and third)
+    # the naive walk is plain Python and slow on all 67 pairs: every fourth
+    # pair on one scene, every sixth on the others, keeps the fast tier fast
     for j, (i, _) in enumerate(pairs):
         if j % (6 if seed else 4):
             continue
@@ -151,14 +150,14 @@ def test_trace_pairs_equals_the_definition(seed):
             assert counts[j, k] == len(want)
             assert got[j, k].tolist() == [want[x] for x in sorted(want)], (offsets[i], k)
             checked += len(want)
-    assert checked > (15_000 if seed == 0 else 10_000)  # 17,451 and 12,236 / 12,440
+    assert checked > (15_000 if seed == 0 else 10_000)  # 17,451 (seed 0), 12,236 and 12,440 (seeds 1, 2)
 
 
 def test_remainders_wider_than_a_byte():
-    # until 6b69bcb the linking pass kept the key remainders (< a + b) in a
-    # byte per voxel, and the config refused R > 63; they are now computed
-    # where the walk needs them.  Directions whose remainders need more than
-    # a byte (a + b or a + c > 128, as on a sphere of R >= 91), against the definition.
+    # The key remainders (< a + b) are computed where the walk needs them, not
+    # stored per voxel, so they may exceed a byte: directions whose remainders
+    # need more than a byte (a + b or a + c > 128, as on a sphere of R >= 91),
+    # against the definition.
     ijk, nq, crease, ids = random_scene(1)
     # positive on the dominant axis, so direction_pairs pairs each with its opposite; every dominant axis
     front = np.array([[100, 99, 3], [97, -5, 96], [-7, 90, -89], [95, -93, -94], [66, 64, 65], [-3, 99, 100]], np.int32)

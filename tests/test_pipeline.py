@@ -188,8 +188,8 @@ def test_relight_reuses_visibility(tmp_path, method):
 
 def test_automatic_shards_keep_a_stores_own(tmp_path):
     # pairs_per_shard = 0 reuses a store of this geometry whatever its shards
-    # (one made before the automatic choice changed, 12-18): the entries do not
-    # depend on them; an explicit other count traces again
+    # (one made with an explicit count, or by another automatic rule): the
+    # entries do not depend on them; an explicit other count traces again
     job = tmp_path / "job"
     first = pipeline.run(cornell_config(tmp_path, method="parallel", pairs=7), job, verbose=False)
     b1 = store(job)[schema.RADIOSITY_B.name][...]
@@ -297,8 +297,8 @@ def test_workers_of_a_script_that_imports_numba_agree_with_their_environment(tmp
     # A spawned worker imports the main script again, numba with it, before the
     # nanny's NUMBA_NUM_THREADS=1 is in place: unless pipeline.worker_setup reads
     # numba's config again, the first kernel a worker compiles from a cold cache stops
-    # its task ("Cannot set NUMBA_NUM_THREADS ..."; a user script calling
-    # pipeline.run did).  What that error compares: the config and the environment.
+    # its task ("Cannot set NUMBA_NUM_THREADS ...", as from a user script calling
+    # pipeline.run).  What that error compares: the config and the environment.
     script = tmp_path / "probe.py"
     script.write_text(
         "import workers.lines  # numba at the top level\n"

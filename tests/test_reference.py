@@ -9,8 +9,8 @@ Regenerate with ``python -m bench.mitsuba_reference JOBDIR --subset 20000
 --store tests/data/cornell_reference.npz`` on a job of the config (no subset and
 ``cornell_walk_reference.npz`` for the walk).  The end-to-end tests need no
 Mitsuba: they rerun the job and compare with the stored reference.  The
-targets are those of issue 3: every surface's mean B within 3% per channel,
-and a per-voxel relative RMSE under 10%.
+targets: every surface's mean B within 3% per channel, and a per-voxel
+relative RMSE under 10% (docs/accuracy.md, *Against Mitsuba 3*).
 
 The tests of the reference machinery itself need Mitsuba and are skipped
 without it.
@@ -107,12 +107,11 @@ def test_seen_voxels_are_those_the_camera_sees(cornell_walk_run):
     assert sub["samples"] == ref["samples"]
 
 
-# Measured at the default settings (resolution 160, R = 30, parallel lines), 2026-12-17: worst
-# surface mean -2.81% (the floor), per-voxel relative RMSE 9.33% (7.85% on flat faces; the
-# edge and corner voxels, one hemisphere for two faces lit very differently, 40%).  It was
-# 16.2% on 12-16, before buried voxels (workers/buried.py), crease normals by clipped area,
-# the escaping lines of voxels at a solid's foot, R = 30 (11.4% at R = 20) and crease normals
-# from every surface in the cube, whatever its material (9.62% with the voxel's own only).
+# The measured figures beside the assertions are what ``python -m bench.mitsuba_reference
+# JOBDIR`` reports for a job of the config (the default one: resolution 160, R = 30, parallel
+# lines), as does a failing assertion (docs/accuracy.md, *Against Mitsuba 3*).  The floor is the
+# worst surface; the edge and corner voxels, one hemisphere for two faces lit very differently,
+# carry most of the per-voxel error.
 
 
 def _worst(report):
@@ -134,7 +133,7 @@ def test_cornell_accuracy_does_not_regress(cornell_comparison):
 @pytest.mark.slow
 def test_cornell_walk_accuracy_does_not_regress(cornell_walk_comparison):
     # the paper's line walk at resolution 48, R 16: measured worst surface -8.59% (the floor:
-    # the blocks' shadows come out too wide), per-voxel RMSE 28.5% (35.6% before crease normals)
+    # the blocks' shadows come out too wide), per-voxel RMSE 28.5%
     report = cornell_walk_comparison
     assert _worst(report) < 0.09, R.format_report(report)
     assert report["voxel_rel_rmse"] < 0.32, R.format_report(report)

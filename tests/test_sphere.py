@@ -53,7 +53,7 @@ def test_lemma_1_weight_sum_tends_to_one():
     # measured: 6.5e-3, 2.2e-3, 1.5e-3, 9.7e-4 -- falls with R, and below 0.2% from R = 16
     assert worst == sorted(worst, reverse=True)
     assert worst[-1] < 1.2e-3 and worst[0] > 2 * worst[-1]
-    # issue 3: a z-facing voxel sums to about 1.001 at R = 30
+    # a z-facing voxel sums to about 1.001 at R = 30
     offsets, solid = discrete_sphere(30)
     assert hemisphere_weight_sum(offsets, solid, [0, 0, 1]) == pytest.approx(1.001, abs=2e-4)
 

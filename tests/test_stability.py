@@ -54,7 +54,7 @@ def test_furnace_converges_to_e_over_one_minus_rho(furnace_dir, tmp_path, rho, m
     b = g[schema.RADIOSITY_B.name][...].astype(np.float64)
     exact = np.array([1.0, 2.0, 0.0]) / (1 - np.array([rho, rho / 2, rho]))
     assert np.isfinite(b).all()
-    assert np.abs(b[:, :2] / exact[:2] - 1).max() < 5e-3  # the issue's 0.5%, measured: < 1e-6
+    assert np.abs(b[:, :2] / exact[:2] - 1).max() < 5e-3  # 0.5%; measured: < 1e-6
     assert (b[:, 2] == 0).all()
     assert all(h["monotone"] for h in history)  # every sweep raised B (never overshoots)
     # plain iteration needs log(1e-4 (1 - rho)) / log(rho) sweeps: about 16 000 at 0.999
@@ -139,16 +139,15 @@ def test_small_light_emits_its_power(tmp_path):
 @pytest.mark.parametrize("visibility", ["walk", "parallel"])
 @pytest.mark.parametrize("receiver", ["floor", "wall"])
 def test_small_light_gives_a_distant_receiver_the_right_power(tmp_path, receiver, visibility):
-    # Lines meet the light's voxel wherever they cross its cube, so its cube's sides
-    # showed too: the floor got 1.83 times what it should (walk; 2.14 times with
-    # parallel lines).  The light's voxel now shoots its light (workers.shoot).
+    # Lines meet the light's voxel wherever they cross its cube, so a gathered light
+    # would show its cube's sides too and give the floor far more than it should; the
+    # light's voxel shoots its light instead (workers.shoot).
     g, light, rec = small_light_job(tmp_path, receiver, visibility)
     received, exact = received_and_exact(g, light, rec)
     print(f"small light, {receiver}, {visibility}: {received:.4f} W against {exact:.4f} ({received / exact:.4f})")
-    # Measured here: 1.007 (floor) and 1.010 (wall) of exact, with either method (the
-    # light's own reflectance is 0, so only its shot light reaches the receiver).  Over
-    # resolutions 12-32 (python bench/small_light.py): 0.993-1.019, where the gather
-    # gave 0.971-1.048 (walk) and 0.629-1.060 (parallel lines).
+    # The ratio is printed above (pytest -s): about 1.01 of exact with either method
+    # (the light's own reflectance is 0, so only its shot light reaches the receiver);
+    # `python -m bench.small_light` prints it over resolutions 12-32.
     assert received == pytest.approx(exact, rel=0.03)
     if receiver == "floor":
         # and the real light at its real place, 4 above the floor: E A F, F = 0.5541
@@ -281,13 +280,10 @@ def test_touching_boxes_in_a_closed_room(tmp_path, visibility):
     assert (hits == -1).sum() < 5e-4 * (hits >= -1).sum()  # measured 1.5e-4 (walk and parallel)
     # A buried voxel's lines that do not escape see itself, so in a furnace it stays at
     # E / (1 - rho) and the lines that slip into the hidden voxels lose nothing.  rho = 0.9
-    # amplifies 10x.  Measured: walk within the job's tolerance (worst 1.03e-5, from below, since
-    # 12-18's lines into a solid; 8.2e-6, median 6.7e-6 before; the job stops at an error bound of
-    # 1e-4 of max |B - E|, 9e-5 of B here; exact in float32 while the buried voxels were iterated like the rest, and the
-    # extrapolation then met one uniform rate; 0.56% before buried voxels); parallel lines
-    # (which see more of the hidden seam voxels): worst 2.1%, median 1.8e-4 (2.3% and 1.3e-4
-    # before; 3.1% when a partial voxel's hits next to it, the boxes' bottoms in contact
-    # with the floor, were taken as escaping).
+    # amplifies 10x.  The walk stays within the job's tolerance (the job stops at an error
+    # bound of 1e-4 of max |B - E|, 9e-5 of B here); parallel lines, which see more of the
+    # hidden seam voxels, within a few percent at worst (a partial voxel's hits next to
+    # it, the boxes' bottoms in contact with the floor, are not taken as escaping).
     worst, median = (2e-5, 1e-5) if visibility == "walk" else (3e-2, 3e-4)
     assert np.abs(b_[~hidden] / 10.0 - 1).max() < worst
     assert np.median(np.abs(b_[~hidden] / 10.0 - 1)) < median
@@ -363,7 +359,7 @@ def test_a_wall_thinner_than_a_voxel_is_reported(tmp_path, thickness, thin):
 
 @pytest.mark.parametrize("visibility", ["walk", "parallel"])
 def test_one_voxel_thick_double_sided_wall_does_not_leak(tmp_path, visibility):
-    # issue 3: a wall one voxel thick between a lit half and a dark half of a closed
+    # A wall one voxel thick between a lit half and a dark half of a closed
     # room.  Its two faces fall in two voxel layers, each with its own normal, and no
     # light reaches the far side: exactly black.
     h = 2.0 / 80  # the grid's voxel at resolution 80 over the room's 2 units
@@ -386,7 +382,7 @@ def test_one_voxel_thick_double_sided_wall_does_not_leak(tmp_path, visibility):
 
 
 @pytest.mark.xfail(strict=True, reason="one voxel holds one surface element: the two sides of a wall thinner "
-                   "than a voxel share it, so light leaks through (issue 3, left open)")
+                   "than a voxel share it, so light leaks through (a known limitation)")
 def test_thin_double_sided_wall_does_not_leak(tmp_path):
     # a wall half a voxel thick (0.0125, voxel 0.025) between a lit half and a dark half
     g = split_room_job(tmp_path, 0.0125, "walk")
@@ -415,11 +411,11 @@ SPLIT_BOX_MATERIALS = {"wall": {"reflectance": [0.9] * 3, "exitance": [1.0] * 3}
 @pytest.mark.parametrize("visibility", ["walk", "parallel"])
 def test_box_of_six_separate_faces_is_a_sane_furnace(tmp_path, visibility):
     # The furnace of test_furnace_converges_to_e_over_one_minus_rho, its faces
-    # voxelized one mesh at a time.  Measured at resolution 20: the walk loses
-    # no line and B = 10 everywhere; parallel lines lose 36 of 677,070 lines,
-    # all at corner voxels, the worst of which is 5.1% low (3.7% before 12-18's
-    # lines into a solid: the corner's lines that meet its neighbours from
-    # behind now see the corner itself, which the lost lines darken; none lost at 24).
+    # voxelized one mesh at a time (the test prints its figures with pytest -s).
+    # At resolution 20 the walk loses no line and B = 10 everywhere; parallel
+    # lines lose a few dozen lines, all at corner voxels, which come out a few
+    # percent low: the corner's lines that meet its neighbours from behind see
+    # the corner itself, which the lost lines darken.
     result, g, _ = job(tmp_path, split_box(tmp_path), SPLIT_BOX_MATERIALS, resolution=20, visibility=visibility)
     rows = visibility_rows(g)
     lines = int((rows >= -1).sum())  # hits and misses; padding is below -1
@@ -444,10 +440,10 @@ def test_box_of_six_separate_faces_loses_no_parallel_line(tmp_path):
 @pytest.mark.parametrize("visibility, method", [("walk", "jacobi"), ("walk", "gauss-seidel"), ("parallel", "jacobi")])
 def test_anderson_mixing_furnace(furnace_dir, tmp_path, visibility, method):
     # rho = 0.999 in the closed box with Anderson mixing instead of the
-    # extrapolation: the same answer within the issue's 0.5%, in a few sweeps.
-    # Gauss-Seidel too: its sweep works in place, and until 12-18 that made
-    # S(x) the very array x, so the first residual was 0 and the job stopped
-    # "converged" after one sweep.
+    # extrapolation: the same answer within 0.5%, in a few sweeps.
+    # Gauss-Seidel too: its sweep works in place, so S(x) must not be the
+    # very array x, or the first residual is 0 and the job stops "converged"
+    # after one sweep.
     rho = 0.999
     mats = {"wall": {"reflectance": [rho, rho / 2, rho], "exitance": [1.0, 2.0, 0.0]}}
     result, g, history = job(tmp_path, [{"mesh": str(furnace_dir / "box.obj"), "material": "wall"}], mats,
@@ -457,9 +453,8 @@ def test_anderson_mixing_furnace(furnace_dir, tmp_path, visibility, method):
     assert np.isfinite(b).all() and (b[:, 2] == 0).all()
     assert np.abs(b[:, :2] / exact[:2] - 1).max() < 5e-3
     print(f"anderson furnace {visibility}, {method}: {result.iterations} sweeps, max error {np.abs(b[:, :2] / exact[:2] - 1).max():.2e}")
-    # measured: 3 sweeps for the walk's Jacobi; 179 for Gauss-Seidel (126
-    # before 12-18's lines into a solid changed some lines at the box's edges),
-    # whose residual grows every other sweep at first, and each time the mixing
-    # restarts (51 restarts at 126 sweeps, counted from the history's "mixed" in
-    # a scratch run): slower, but the same answer
+    # the sweeps are printed above (pytest -s): a few for the walk's Jacobi,
+    # far more for Gauss-Seidel, whose residual grows every other sweep at
+    # first, and each time the mixing restarts (the history's "mixed"):
+    # slower, but the same answer
     assert result.converged and result.iterations <= (40 if method == "jacobi" else 220)
