@@ -230,10 +230,9 @@ resolution = 160
 # Radius R (in voxels) of the discrete sphere Sigma_R (paper, section 3.2):
 # |Sigma_30| = 9194 directions, about 4600 per front hemisphere, as in the
 # paper.  The per-voxel error is mostly how many directions find the light:
-# against Mitsuba, relative RMSE 11.4% at R = 20, 10.3% at 24, 10.0% at 28,
-# 9.6% here (issue 3's target is 10%), for a job of 46, 63, 80 and 86 s
-# (python bench/cornell_radius.py; 9.3% here with crease normals from every
-# surface in the cube, measured after that series).
+# against Mitsuba it falls with R, and R = 30 keeps the per-voxel relative
+# RMSE under the 10% of docs/accuracy.md; the job's time grows with R
+# (python -m bench.cornell_radius measures both at each R).
 # Below R = 16 the far walls show rings.
 radius = 30
 # Families of parallel lines (workers/parallel_lines.py): one O(N) pass per
@@ -272,7 +271,7 @@ radius = 16
 method = "walk"
 # Surface voxels per shard: one dask task, traced and written as a unit, then
 # marked done.  About 7 shards here: enough to keep 2 workers busy and to make
-# resume worthwhile, few enough that task overhead stays under 1%.
+# resume worthwhile, few enough that task overhead stays small.
 shard_voxels = 2048
 # Surface voxels per zarr chunk (a multiple divides shard_voxels): 1024 rows of
 # about 1270 int32 = 5 MB raw, "blocks of a few MB" (section 4.3).
