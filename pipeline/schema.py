@@ -43,7 +43,7 @@ class ArraySpec:
 
 
 # ----------------------------------------------------------------------------
-# codecs, each chosen by ``bench/codecs.py``
+# codecs, each chosen by ``python -m bench.codecs``
 
 
 def small_codec():
@@ -55,7 +55,7 @@ def visibility_codec():
     """Codec of ``visibility/hits``: Blosc zstd level 5 with byte shuffle.
 
     The walk's store is written once and read every sweep: zstd 5 with byte
-    shuffle compresses the int32 rows best of the codecs ``bench/codecs.py``
+    shuffle compresses the int32 rows best of the codecs ``python -m bench.codecs``
     compares, and decodes faster than the propagation gathers a chunk, so
     the sweep does not wait for the disk.
     """

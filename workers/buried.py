@@ -8,9 +8,8 @@ solid's own voxels *from behind* (``v . n_y > 0``: the line moves the way y
 faces, so it arrives at y's back).  Taken at face value, ``B(I(x, v))`` then
 hands the buried voxel the radiosity of the block's sunlit top, and the
 voxels along the block's foot, half under it, come out several times too
-bright (at the default Cornell job: 0.139 against Mitsuba's 0.020 on the
-visible part of such a voxel; those few voxels made 80% of the edge voxels'
-squared error).
+bright against Mitsuba's patch means, and carry much of the edge voxels'
+error.
 
 What such a voxel stands for is the visible part of the surface in its cube
 (at the block's foot, a strip of floor in the block's contact shadow; deeper
@@ -33,48 +32,41 @@ non-negative coefficients and row sums at most rho.
 * Deep under the block (:data:`SEALED`: back hits carry at least
   :data:`SEALED_FRACTION` of the weight) every line is taken as seeing the
   voxel, ``B = E / (1 - rho s W)``: black for a voxel that does not emit,
-  and the gather does not even read the row.  Default Cornell job: 3,587 of
-  its 4,484 buried voxels.
+  and the gather does not even read the row: most of the default Cornell
+  job's buried voxels.
 * At the block's foot (:data:`PARTIAL`) the escaping lines see the room, and
   the others stand for the block's side next to the foot, about as dim as
-  the strip of floor beside it: the structure of a real contact shadow.  In
-  the first form of this rule every line of every buried voxel saw the voxel
-  itself, which made
-  these black (B = 0) where Mitsuba's patch is 0.02 to 0.5: 8% of the
-  default job's per-voxel squared error, from 21 of the 19,414 voxels
-  compared (RMSE 9.89% -> 9.61% at R = 30).  The living room's buried voxels
-  are mostly of this kind (6,508 of 6,673 at 1/8: books that touch each
-  other, curtains against the wall, shelves), and were all black.
+  the strip of floor beside it: the structure of a real contact shadow.
+  Taking every line of such a voxel as seeing the voxel itself would make
+  it black (B = 0) where Mitsuba's patch is 0.02 to 0.5.  The living room's
+  buried voxels are mostly of this kind (books that touch each other,
+  curtains against the wall, shelves).
 * Hits next to the voxel count as not escaping because of the coplanar
   contact: a box standing on a floor shares its bottom face's voxels with
   the floor, and where the bottom face wins a voxel, its lines go down out
   of the grid (B = 0.44 E / (1 - rho) in the touching-boxes furnace).  Partial
-  floor voxels beside it that took those hits at face value put the visible
-  floor around the box 3.1% low (2.1% with the rule, as before the partial
-  rule).
+  floor voxels beside it that took those hits at face value would put the
+  visible floor around the box low (tests/test_stability.py, the
+  touching-boxes furnace).
 * In a closed furnace (uniform E and rho) a buried voxel stays exactly
   ``E / (1 - rho)``, as every visible voxel does, so the lines that slip into
   hidden voxels lose nothing.  Black back hits would not keep this: the
-  furnace with touching boxes in the tests lost up to 86% on its hidden
-  voxels and 5.7% on the visible ones that see them.
+  furnace with touching boxes in the tests would lose most of the light of
+  its hidden voxels, and some of the visible ones that see them.
 * Cost.  A partial row is read entry by entry with two random reads per
-  entry (the hit's normal and position): the living room's sweeps at 1/8
-  went from 1.3-1.9 s to 2.0-2.4 s (12 sweeps either way).  Marking back
-  hits in the store instead made it 28% larger (12 to 17% of the living
-  room's entries are back hits).
+  entry (the hit's normal and position), which slows the living room's
+  sweeps; marking back hits in the store instead would make it much larger
+  (a large share of the living room's entries are back hits).
 
 A back hit is not always a buried voxel's: at a concave corner or a crease
 a line from a voxel in the open can meet a neighbour's back through the
 staircase of two voxel layers, and there the neighbour's B is the best guess
-at hand (changing every back hit took 0.4 to 0.6% off every Cornell surface).
+at hand (changing every back hit would darken every Cornell surface).
 So the rule is per voxel: a voxel whose back hits carry more than
 :data:`BURIED_FRACTION` of its cosine-weighted solid angle is *buried*; every
-other voxel keeps its lines as they are.  On the default Cornell job 4,482 of
-155,992 voxels are buried (the floor under the blocks); the back-hit
-fractions between 0.1 and 0.8 hold only about 1,100 voxels, so the threshold
-is not a fine line.  Buried voxels alone took that job's per-voxel RMSE
-against Mitsuba from 16.2% to 13.2% (edge and corner voxels 102% -> 72%);
-the surface means moved by 0.5% at most.
+other voxel keeps its lines as they are.  On the default Cornell job the
+buried voxels are the floor under the blocks, and few voxels have back-hit
+fractions far from both 0 and 1, so the threshold is not a fine line.
 
 Both visibility methods sum, per voxel, the weight of its back hits into
 ``visibility/back_weight`` with :func:`back_weight`: :func:`back_weight_rows`

@@ -208,10 +208,8 @@ def crease_normals(tri, ijk, select, dims):
     and the other faces away from the light, the mean normal sees less of it
     than the mean of the two faces does (``max(0, mean n . l) <= mean max(0,
     n . l)``): on the default Cornell job (160/30) the edge and corner voxels'
-    B is 10% low in sum against Mitsuba's patch means (``bench/mitsuba_reference.py``
-    prints the ratio, 0.904; their RMSE 40%).  At 160/20 with the voxelizer's
-    normals it was 0.911 from large errors of both signs (RMSE 72%), and 0.833
-    (52%) when only the voxel's own material's triangles counted.
+    B is 10% low in sum against Mitsuba's patch means (``python -m
+    bench.mitsuba_reference JOBDIR`` prints the ratio, 0.904; their RMSE 40%).
     Several rows per crease voxel, one per face, would remove that.
 
     Parameters

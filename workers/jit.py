@@ -27,11 +27,11 @@ def index(i):
 
     Numba adds a negative-index fix-up (``i + len`` when ``i < 0``) to every
     access with a signed index.  In the loops that run once per visibility
-    entry that fix-up is a measurable share of the work: with the hot
-    accesses through this, the visibility pass took 10% less time and the
-    sweep's gather 11% less at the paper's scale (README, *The paper's
-    experiment*), for the very same entries and B.  Only as an index: uint64
-    mixed with int64 in arithmetic gives float64 in numba.
+    entry that fix-up is a measurable share of the work, so their hot
+    accesses go through this, for the very same entries and B (``python -m
+    bench.trace JOBDIR`` and ``python -m bench.gather JOBDIR`` time those
+    loops).  Only as an index: uint64 mixed with int64 in arithmetic gives
+    float64 in numba.
     """
     return np.uint64(i)
 

@@ -319,7 +319,7 @@ def _resolve(x, forward, v0, v1, v2, link, ijk, nq, crease, nb_start, nb_ids, A,
     # own_surface, into_solid) run once per entry of the store and take their
     # arrays and scalars one by one, not as bundles (workers.bundles): in
     # this loop numba's code for arrays reached through a tuple costs time
-    # (the trace's speed: bench/trace.py).
+    # (the trace's speed: python -m bench.trace).
     ix = index(x)
     x0, x1, x2, n0, n1, n2 = voxel_at(x, ijk, nq)
     y = link[ix]
@@ -444,7 +444,7 @@ def _flagged(y, v0, v1, v2, nq):
     # from behind (workers.buried.is_back; n_y was just read by the
     # own-surface test: in cache).  The flag is shifted in, not set in a
     # branch: a branch here costs the trace about what the flag saves in
-    # voxel_major (bench/trace.py).
+    # voxel_major (python -m bench.trace).
     return y | (np.int64(is_back(v0, v1, v2, nq, y)) << BACK_SHIFT)
 
 

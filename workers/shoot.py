@@ -187,7 +187,7 @@ def shot_irradiance(shot, dirs, vox, scale, emit, area, buried, out):
 # open sides: the parallel lines' gather meets the inside of such an emitter
 # too seldom.  A line of a family holds up to two cells of a slab, and where
 # the first is a shot voxel of the outline it hides the one behind it
-# (``bench/small_light.py --panel`` measures a panel's irradiance).
+# (``python -m bench.small_light --panel`` measures a panel's irradiance).
 SMALL_EMITTER_VOXELS = 32
 # Shooters per batch of shot lines: the hits of one batch are (batch, D) int32.
 SHOOT_BATCH = 1024

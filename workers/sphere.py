@@ -18,7 +18,7 @@ discrete sphere is a plateau at distance R - 1 whose faces lie at R - 1/2, so
 their projections sit closer to the axis than the directions that own them.
 A light seen along an axis is then found by directions whose faces cover
 ``((R - 1) / (R - 1/2))^2`` of its solid angle: 5% too little at R = 20, and
-directions on a diagonal get 2-3% too much (``bench/direction_weights.py``).
+directions on a diagonal get 2-3% too much (``python -m bench.direction_weights``).
 The lines follow v itself, so the weight that matches them is the solid angle
 of the directions closer to v than to any other direction of Sigma_R: its
 spherical Voronoi cell (:func:`voronoi_solid_angles`, the default weights of
