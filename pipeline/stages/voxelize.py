@@ -127,6 +127,6 @@ def _warn_thin_surfaces(config, counts, names):
         f"sides of a surface thinner than a voxel, or two faces in contact. A voxel carries one normal, so light "
         f"passes through such a thin surface from one side to the other (faces in contact are hidden, which is "
         f"harmless); a [voxelization] resolution whose voxel is smaller than the thickness keeps the two sides "
-        f"apart (README, Known limitations)",
+        f"apart (README.md, Known limitations)",
         stacklevel=3,
     )
