@@ -44,14 +44,20 @@ def with_ends(entries, counts):
     return out
 
 
-def trace_all(ijk, nq, crease, dims, offsets, threads=2):
-    """All streams of a scene, decoded: ``{(pair, sign): hits}`` in voxel id order."""
+def trace_all(ijk, nq, crease, dims, offsets, threads=2, narrow=True):
+    """All streams of a scene, decoded: ``{(pair, sign): hits}`` in voxel id order.
+
+    ``narrow``: trace with int16 copies of ijk and nq, as the visibility stage
+    does, so the tests compile the kernel for the types the pipeline runs
+    (one compile of trace_pairs is most of the fast tier's time).
+    """
     dims = np.asarray(dims, np.int64)
     depth = depth_for(dims)
     children = build_octree(ijk, depth)
     pairs = direction_pairs(offsets)
     vox = VoxelSet(ijk, nq, crease)
-    entries, counts = trace_pairs(neighbour_lists(Octree(children, depth, dims), vox), dims, vox,
+    traced = VoxelSet(ijk.astype(np.int16), nq.astype(np.int16), crease) if narrow else vox
+    entries, counts = trace_pairs(neighbour_lists(Octree(children, depth, dims), vox), dims, traced,
                                   DirectionPairs(offsets, pairs), 0, len(pairs), axis_layouts(ijk, dims), threads)
     assert entries.shape == (len(pairs), len(ijk))
     entries = with_ends(entries, counts)
@@ -173,20 +179,16 @@ def test_remainders_wider_than_a_byte():
             assert len(want) > 0 and got[j, k].tolist() == [want[x] for x in sorted(want)], (offsets[i], k)
 
 
+@pytest.mark.slow  # compiles trace_pairs a second time, for int32 inputs
 def test_thread_count_and_narrow_inputs_do_not_change_the_store():
     ijk, nq, crease, ids = random_scene(4)
     offsets, _ = discrete_sphere(5)
     one = trace_all(ijk, nq, crease, ids.shape, offsets, threads=1)[2]
     two = trace_all(ijk, nq, crease, ids.shape, offsets, threads=3)[2]
     assert np.array_equal(one, two)
-    # the stage passes int16 copies of ijk and nq (half the memory traffic)
-    dims = np.array(ids.shape, np.int64)
-    pairs = direction_pairs(offsets)
-    children = build_octree(ijk, depth_for(dims))
-    nb = neighbour_lists(Octree(children, depth_for(dims), dims), VoxelSet(ijk, nq, crease))
-    narrow, counts = trace_pairs(nb, dims, VoxelSet(ijk.astype(np.int16), nq.astype(np.int16), crease),
-                                 DirectionPairs(offsets, pairs), 0, len(pairs), axis_layouts(ijk, dims), 2)
-    assert np.array_equal(one, with_ends(narrow, counts))
+    # the stage passes int16 copies of ijk and nq (half the memory traffic): the same store as int32
+    wide = trace_all(ijk, nq, crease, ids.shape, offsets, threads=2, narrow=False)[2]
+    assert np.array_equal(one, wide)
 
 
 def test_closed_box_has_no_leaks():
@@ -209,6 +211,7 @@ def test_tilted_plane_never_sees_itself():
     assert all((h == MISS).all() for h in got.values())
 
 
+@pytest.mark.slow  # a fresh, uncached compile of the whole shard kernel
 def test_parallel_pass_is_integer_only():
     # a fresh, serial compile of the linking pass and of the whole shard kernel: no float in numba's type map
     ijk, nq, crease = box_shell(4)
