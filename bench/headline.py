@@ -206,13 +206,23 @@ def notes(rows: list[Row]) -> str:
             "Accuracy: `reference.compare` against the stored Mitsuba 3 reference in `tests/data/`.")
 
 
+def readme_provenance(prov: Provenance) -> str:
+    """The README's line under the table: the command; the date, machine and commit stay in docs/benchmarks.md.
+
+    The README carries no dates or commit hashes (tests/test_docs.py), so it
+    points at the page that has the run's provenance.
+    """
+    return (f"Command: `{prov.command}`. The date, machine and commit of the run: "
+            "[docs/benchmarks.md](docs/benchmarks.md#headline-figures).")
+
+
 def write_tables(rows: list[Row], prov: Provenance, readme: Path, docs: Path) -> None:
     """The table into the README's headline block and into docs/benchmarks.md."""
     body = f"{table(rows)}\n\n{notes(rows)}"
     begin, end = README_MARKERS
     text = readme.read_text() if readme.is_file() else ""
     if begin in text and end in text:
-        write_block(readme, begin, end, f"{table(rows)}\n\n{prov.markdown()}")
+        write_block(readme, begin, end, f"{table(rows)}\n\n{readme_provenance(prov)}")
         click.echo(f"wrote the headline table of {readme}")
     else:
         click.echo(f"{readme} has no {begin} ... {end} block: not written there", err=True)
