@@ -31,7 +31,7 @@ def solve(hits, nq, offsets, solid, emit, rho, sweeps, method, normalize=True, c
     buried = np.zeros(len(nq), np.int8) if buried is None else buried
     ijk = np.zeros((len(nq), 3), np.int32) if ijk is None else ijk
     inputs = SweepInputs(nq, ijk, offsets, direction_weights(offsets, solid), scale, emit, rho,
-                         np.asarray(background, np.float64), buried)
+                         np.asarray(background, np.float64), buried, np.zeros(len(nq), np.int8))
     chunk = chunk or len(hits)
     sweep = rows_sweep(lambda c: np.ascontiguousarray(hits[c * chunk : (c + 1) * chunk]), -(-len(hits) // chunk), chunk,
                        method, inputs)
@@ -170,7 +170,7 @@ def test_loop_reaches_the_furnace_and_resumes_bit_for_bit(box, tmp_path, anderso
     rho = np.full((n, 3), [0.5, 0.3, 0.7])
     scale, _ = weight_scales(nq, offsets, solid, True)
     inputs = SweepInputs(nq, ijk, offsets, direction_weights(offsets, solid), scale, emit, rho, np.zeros(3),
-                         np.zeros(n, np.int8))
+                         np.zeros(n, np.int8), np.zeros(n, np.int8))
     sweep = rows_sweep(lambda c: np.ascontiguousarray(hits[c * 100 : (c + 1) * 100]), -(-n // 100), 100, "jacobi", inputs)
     whole = Loop(JobDir(tmp_path / "whole"), "key", 0.7, emit, 1e-10, 300)
     b, sweeps, converged = iterate(sweep, accelerator(anderson, extrapolate), whole, {"b": emit.copy()})

@@ -99,7 +99,7 @@ def propagation_stage(config: JobConfig, job: JobDir, vox: Voxels, vis: Visibili
     if start:
         say(f"propagate    resuming from the checkpoint of sweep {it0}", verbose)
     inputs = SweepInputs(vox.nq, vox.ijk, vis.offsets, wdir, scale, emit_sweep, rho,
-                         np.asarray(config.scene.background, np.float64), vis.buried)
+                         np.asarray(config.scene.background, np.float64), vis.buried, vox.crease)
     sweep, what = method_for(vis.method).sweep(job, vox, vis, inputs, p.method)
     accel = f", Anderson mixing of depth {p.anderson}" if p.anderson else (", extrapolating" if p.extrapolate else "")
     say(

@@ -30,6 +30,7 @@ class SweepInputs(NamedTuple):
     rho: np.ndarray  # (N, 3) float64 reflectance
     background: np.ndarray  # (3,) float64 W/m^2
     buried: np.ndarray  # (N,) int8 workers.buried states
+    crease: np.ndarray  # (N,) int8 crease flags (part of the kernels' VoxelSet; the sweeps do not read them)
 
 
 def rows_sweep(read, n_chunks, chunk, method, inputs: SweepInputs):
@@ -39,7 +40,7 @@ def rows_sweep(read, n_chunks, chunk, method, inputs: SweepInputs):
     next chunk is read in a thread while the kernel gathers over this one.
     """
     t = inputs
-    vox = VoxelSet(t.ijk, t.nq, np.zeros(len(t.nq), np.int8))
+    vox = VoxelSet(t.ijk, t.nq, t.crease)
     dirs = DirectionWeights(t.offsets, t.wdir)
     terms = SweepTerms(t.scale, t.emit, t.rho, t.background, t.buried)
 
@@ -77,7 +78,7 @@ def lines_sweep(reader, shards, pairs, heads, inputs: SweepInputs):
     ijk = np.ascontiguousarray(t.ijk)  # read only on the rows of voxels at a solid's foot
     wbufs = [np.empty(max(1, pps), np.float64) for _ in range(threads)]  # a row's weights
     ibufs = [np.empty(max(1, pps), np.int64) for _ in range(threads)]  # and the pair of each entry
-    vox = VoxelSet(ijk, nq, np.zeros(n, np.int8))
+    vox = VoxelSet(ijk, nq, t.crease)
 
     def sweep(b):
         acc[...] = 0.0
