@@ -123,8 +123,8 @@ def status(job_dir) -> dict:
     owner = job.owner()
     info["running"] = bool(owner and owner.get("alive"))
     if owner:
-        info["pid"] = owner.get("pid")
-        info["host"] = owner.get("host")
+        for k in ("pid", "host", "start", "command", "lease_age"):
+            info[k] = owner.get(k)
     timings = job.root / "timings.json"
     if timings.is_file():
         info["timings"] = json.loads(timings.read_text())

@@ -7,7 +7,7 @@ Layout of ``JOBDIR``::
     state/visibility/KEY/  one marker file per finished visibility shard
     state/checkpoint-*.npz B (and the last change) after the last finished sweep, float64
     state/checkpoint.json  its iteration, file, residuals and propagation key
-    state/job.json         pid and host of the process working on the job
+    state/job.lock         the job lock: host, pid and start time of its owner, a renewed lease
     state/status.json      stage, shards done, last residual (for ``radiosity status``)
     images/NAME.exr, .png  one pair per camera
     timings.json           wall time of each stage of the last run
@@ -23,7 +23,6 @@ from __future__ import annotations
 import json
 import os
 import shutil
-import socket
 import tempfile
 import time
 from pathlib import Path
@@ -75,6 +74,7 @@ class JobDir:
 
     def __init__(self, root):
         self.root = Path(root).resolve()
+        self._lock = None  # the pipeline.lock.JobLock of a claim
 
     # paths --------------------------------------------------------------
     @property
@@ -102,40 +102,23 @@ class JobDir:
 
     # status and ownership ------------------------------------------------
     def claim(self, command):
-        """Record that this process works on the job; refuse if another live one does."""
-        owner = self.owner()
-        if owner and owner.get("alive") and owner.get("pid") != os.getpid():
-            raise RuntimeError(
-                f"{self.root}: job is already running (pid {owner['pid']} on {owner['host']}); "
-                "wait for it or kill it before resuming"
-            )
-        atomic_write_json(
-            self.state / "job.json",
-            {"pid": os.getpid(), "host": socket.gethostname(), "started": time.time(), "command": command},
-        )
+        """Make this process the job's owner (``pipeline.lock``); raise UserError if a live one holds it."""
+        from pipeline.lock import JobLock
+
+        if self._lock is None:
+            self._lock = JobLock(self.state)
+        return self._lock.claim(command, self.root)
 
     def release(self):
-        try:
-            (self.state / "job.json").unlink()
-        except FileNotFoundError:
-            pass
+        """Give the job up: stop renewing the lease and remove the lock, if this process holds it."""
+        if self._lock is not None:
+            self._lock.release()
 
     def owner(self):
-        """The process recorded as working on the job, with ``alive`` set; None if none."""
-        info = read_json(self.state / "job.json")
-        if not info:
-            return None
-        alive = None
-        if info.get("host") == socket.gethostname():
-            try:
-                os.kill(int(info["pid"]), 0)
-                alive = _is_not_zombie(int(info["pid"]))
-            except ProcessLookupError:
-                alive = False
-            except PermissionError:
-                alive = True
-        info["alive"] = alive
-        return info
+        """The owner recorded in the lock (host, pid, start, command, renewed), with ``alive``; None if none."""
+        from pipeline.lock import JobLock
+
+        return JobLock(self.state).owner()
 
     def set_status(self, **fields):
         status = read_json(self.state / "status.json", {})
@@ -144,15 +127,6 @@ class JobDir:
 
     def status(self):
         return read_json(self.state / "status.json", {})
-
-
-def _is_not_zombie(pid):
-    try:
-        import psutil
-
-        return psutil.Process(pid).status() != psutil.STATUS_ZOMBIE
-    except Exception:
-        return True
 
 
 # ----------------------------------------------------------------------------
