@@ -4,6 +4,7 @@
     radiosity submit CONFIG --out JOBDIR [--scheduler ADDRESS] [--workers N]
     radiosity resume JOBDIR [--scheduler ADDRESS] [--workers N] [--detach]
     radiosity status JOBDIR
+    radiosity plan CONFIG [--workers N] [--json]
 """
 
 from __future__ import annotations
@@ -59,8 +60,9 @@ def main():
 @click.option("--scheduler", help="address of an existing dask scheduler (default: an embedded LocalCluster)")
 @click.option("--workers", type=int, help="LocalCluster worker processes (default one per core)")
 @click.option("--quiet", is_flag=True, help="no progress output")
+@click.option("--force", is_flag=True, help="run even if the estimate says the job cannot fit the disk or RAM")
 @_fail_cleanly
-def run(config, out, scheduler, workers, quiet):
+def run(config, out, scheduler, workers, quiet, force):
     """Run a job; without CONFIG, the embedded Cornell box."""
     from pipeline.job import default_job_dir, run as run_job
 
@@ -68,7 +70,7 @@ def run(config, out, scheduler, workers, quiet):
     out = Path(out) if out else default_job_dir(path)
     click.echo(f"job          {out.resolve()}  (config {path})")
     with _interruptible(out):
-        run_job(path, out, scheduler=scheduler, workers=workers, verbose=not quiet)
+        run_job(path, out, scheduler=scheduler, workers=workers, verbose=not quiet, force=force)
 
 
 @main.command()
@@ -76,15 +78,20 @@ def run(config, out, scheduler, workers, quiet):
 @click.option("--out", "out", required=True, type=click.Path(file_okay=False), help="job directory")
 @click.option("--scheduler", help="address of an existing dask scheduler")
 @click.option("--workers", type=int, help="LocalCluster worker processes")
+@click.option("--force", is_flag=True, help="run even if the estimate says the job cannot fit the disk or RAM")
 @_fail_cleanly
-def submit(config, out, scheduler, workers):
+def submit(config, out, scheduler, workers, force):
     """Start a job detached; returns at once and prints the job directory."""
     from pipeline.config import load_config
+    from pipeline.job import JobDir, _check_size
 
-    load_config(config)  # fail now, not in the background
+    cfg = load_config(config)  # fail now, not in the background
+    if not force:
+        _check_size(cfg, JobDir(out), scheduler, workers)
     out = Path(out).resolve()
     out.mkdir(parents=True, exist_ok=True)
-    _detach(_command("run", str(Path(config).resolve()), "--out", str(out), scheduler=scheduler, workers=workers), out)
+    _detach(_command("run", str(Path(config).resolve()), "--out", str(out), scheduler=scheduler, workers=workers,
+                     force=force), out)
 
 
 @main.command()
@@ -92,17 +99,18 @@ def submit(config, out, scheduler, workers):
 @click.option("--scheduler", help="address of an existing dask scheduler")
 @click.option("--workers", type=int, help="LocalCluster worker processes")
 @click.option("--detach", is_flag=True, help="resume in the background, like submit")
+@click.option("--force", is_flag=True, help="resume even if the estimate says the job cannot fit the disk or RAM")
 @_fail_cleanly
-def resume(job_dir, scheduler, workers, detach):
+def resume(job_dir, scheduler, workers, detach, force):
     """Finish an interrupted job without recomputing finished shards."""
     from pipeline.job import resume as resume_job
 
     if detach:
-        _detach(_command("resume", str(Path(job_dir).resolve()), scheduler=scheduler, workers=workers),
+        _detach(_command("resume", str(Path(job_dir).resolve()), scheduler=scheduler, workers=workers, force=force),
                 Path(job_dir).resolve())
         return
     with _interruptible(Path(job_dir)):
-        resume_job(job_dir, scheduler=scheduler, workers=workers)
+        resume_job(job_dir, scheduler=scheduler, workers=workers, force=force)
 
 
 @main.command()
@@ -130,6 +138,23 @@ def status(job_dir, as_json):
         click.echo(f"updated    {time.ctime(info['updated'])}")
 
 
+@main.command()
+@click.argument("config", required=False, type=click.Path(dir_okay=False))
+@click.option("--workers", type=int, help="LocalCluster worker processes the job would run (default the config's)")
+@click.option("--json", "as_json", is_flag=True, help="print the estimate as JSON")
+@_fail_cleanly
+def plan(config, workers, as_json):
+    """Estimate a job's voxels, directions, store bytes, peak memory and time, without running it."""
+    from pipeline.config import load_config
+    from pipeline.plan import estimate
+
+    est = estimate(load_config(_config_path(config)), workers=workers)
+    if as_json:
+        click.echo(json.dumps(est.as_dict(), indent=1, sort_keys=True))
+    else:
+        click.echo(est.table())
+
+
 @contextlib.contextmanager
 def _interruptible(job_dir: Path):
     # Ctrl-C is a normal way to stop a long job: say how to go on, no traceback.
@@ -140,13 +165,15 @@ def _interruptible(job_dir: Path):
         sys.exit(130)
 
 
-def _command(*args, scheduler=None, workers=None):
+def _command(*args, scheduler=None, workers=None, force=False):
     # the command line of a detached run or resume: the same options either way
     cmd = [sys.executable, "-m", "pipeline.cli", *args]
     if scheduler:
         cmd += ["--scheduler", scheduler]
     if workers is not None:
         cmd += ["--workers", str(workers)]
+    if force:
+        cmd += ["--force"]
     return cmd
 
 

@@ -42,7 +42,8 @@ def default_job_dir(config_path) -> Path:
     return Path.cwd() / f"radiosity-{Path(config_path).stem}"
 
 
-def run(config: JobConfig | str | Path, out, *, scheduler: str | None = None, workers: int | None = None, verbose=True) -> JobResult:
+def run(config: JobConfig | str | Path, out, *, scheduler: str | None = None, workers: int | None = None, verbose=True,
+        force=False) -> JobResult:
     """Run (or resume) a job.
 
     Parameters
@@ -51,10 +52,13 @@ def run(config: JobConfig | str | Path, out, *, scheduler: str | None = None, wo
     out : job directory; created if missing.
     scheduler : address of an existing dask scheduler (overrides ``[cluster] scheduler``).
     workers : LocalCluster worker count (overrides ``[cluster] workers``).
+    force : run even if the estimate (``pipeline.plan``) says the store cannot fit the free disk or the
+        peak memory this machine's RAM; without it such a job is refused with a UserError.
     """
     if not isinstance(config, JobConfig):
         config = load_config(config)
     job = JobDir(out)
+    scene = _check_size(config, job, scheduler, workers) if not force else None
     job.root.mkdir(parents=True, exist_ok=True)
     job.claim(f"run {config.source}")
     try:
@@ -64,7 +68,7 @@ def run(config: JobConfig | str | Path, out, *, scheduler: str | None = None, wo
 
         t0 = time.perf_counter()
         job.set_status(stage="voxelize", finished=False)
-        vox = voxelize_stage(config, job, verbose)
+        vox = voxelize_stage(config, job, verbose, scene=scene)
         t["voxelize"] = time.perf_counter() - t0
         result.voxels = vox.n
 
@@ -106,12 +110,27 @@ def run(config: JobConfig | str | Path, out, *, scheduler: str | None = None, wo
         job.release()
 
 
-def resume(job_dir, *, scheduler: str | None = None, workers: int | None = None, verbose=True) -> JobResult:
+def _check_size(config, job, scheduler, workers):
+    """Refuse (UserError) a job that cannot fit this machine's disk or RAM, before any heavy work; returns the
+    loaded scene for the voxelization."""
+    from pipeline.plan import check_fits, estimate, store_bytes_on_disk
+    from pipeline.scene import load_scene
+
+    scene = load_scene(config)
+    remote = bool(scheduler or config.cluster.scheduler)
+    plan = estimate(config, workers=workers, scene=scene, remote_workers=remote)
+    check_fits(plan, job.root, store_bytes_on_disk(job.store_path))
+    return scene
+
+
+def resume(job_dir, *, scheduler: str | None = None, workers: int | None = None, verbose=True,
+           force=False) -> JobResult:
     """Finish an interrupted job from its own resolved config."""
     job = JobDir(job_dir)
     if not job.config_path.is_file():
         raise FileNotFoundError(f"{job.root}: not a job directory (no config.toml)")
-    return run(load_config(job.config_path), job.root, scheduler=scheduler, workers=workers, verbose=verbose)
+    return run(load_config(job.config_path), job.root, scheduler=scheduler, workers=workers, verbose=verbose,
+               force=force)
 
 
 def status(job_dir) -> dict:

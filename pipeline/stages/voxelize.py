@@ -55,9 +55,12 @@ class Voxels:
         return int(self.ijk.shape[0])
 
 
-def voxelize_stage(config: JobConfig, job: JobDir, verbose=True) -> Voxels:
-    """Scene -> surface voxels, normals, materials and the octree; written to the store."""
-    scene = load_scene(config)
+def voxelize_stage(config: JobConfig, job: JobDir, verbose=True, scene=None) -> Voxels:
+    """Scene -> surface voxels, normals, materials and the octree; written to the store.
+
+    ``scene``: the config's ``pipeline.scene.Scene`` if the caller has loaded it already.
+    """
+    scene = load_scene(config) if scene is None else scene
     bmin, bmax = scene.bounds()
     grid = grid_for_bounds(bmin, bmax, config.voxelization.resolution)
     depth = depth_for(grid.dims)
