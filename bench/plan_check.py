@@ -59,7 +59,7 @@ CASES = {
 # The headline run of the living room at scale 1 (docs/benchmarks.md, Headline figures)
 SCALE1 = {"source": str(LIVING / "living_room.toml"), "voxels": 984721, "store_bytes": 6401762113,
           "peak_rss": int(1.87 * 2**30), "visibility_s": 239.2, "propagate_s": 215.4, "sweeps": 11,
-          "sweep_s": 19.47, "wall": 463.8, "from": "docs/benchmarks.md (headline run)"}
+          "sweep_s": 19.47, "wall": 463.8, "load_before": 2.11, "from": "docs/benchmarks.md (headline run)"}
 
 
 def measure(name, source, overrides, workers):
@@ -89,42 +89,63 @@ def measure(name, source, overrides, workers):
 
 
 def _ratio(est, meas):
-    if not est or not meas:
-        return "-"
-    return f"{est / meas:.2f}"
+    return f" ({est / meas:.2f})" if est and meas else ""
+
+
+def _cells(name, m, e):
+    """Table cells of one case: measured and estimated figures, the ratio in brackets."""
+    def pair(meas, est, fmt):
+        return [fmt(meas) if meas is not None else "-", (fmt(est) + _ratio(est, meas)) if est is not None else "-"]
+
+    mb, gib, sec = (lambda v: f"{v / 1e6:,.1f} MB"), (lambda v: f"{v / 2**30:.2f} GiB"), (lambda v: f"{v:,.1f}")
+    cells = [name, f"{m['load_before']:.1f}" if m.get("load_before") is not None else "-"]
+    cells += pair(m.get("voxels"), e.voxels, lambda v: f"{v:,}")
+    cells += pair(m.get("store_bytes"), e.store_bytes, mb)
+    cells += pair(m.get("peak_rss"), e.peak_bytes, gib)
+    cells += pair(m.get("visibility_s"), e.seconds["visibility"], sec)
+    cells.append(f"{m.get('sweeps', '-')} / {e.sweeps}")
+    cells += pair(m.get("propagate_s"), e.seconds["propagate"], sec)
+    cells += pair(m.get("wall"), e.seconds["total"], sec)
+    return cells
 
 
 def table(measured: dict) -> str:
     from pipeline.config import load_config
     from pipeline.plan import estimate
 
-    head = ("| case | N meas. | N est. | store meas. | store est. | peak meas. | peak est. | vis. s meas. | vis. s est. "
-            "| sweeps meas. / est. | prop. s meas. | prop. s est. |\n|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
-    rows, worst = [head], 1.0
+    head = ["case", "load", "N", "N est.", "store", "store est.", "peak", "peak est.", "visibility s", "est.",
+            "sweeps / est.", "propagate s", "est.", "job s", "est."]
+    rows = ["| " + " | ".join(head) + " |", "|---|" + "---:|" * (len(head) - 1)]
     for name, m in measured.items():
         if m.get("rc") not in (0, None):
-            rows.append(f"| {name} | failed (rc {m['rc']}) |" + " |" * 10)
+            rows.append(f"| {name} | failed (rc {m['rc']}) |" + " |" * (len(head) - 2))
             continue
-        e = estimate(load_config(m["source"]))
-        pairs = [(e.voxels, m["voxels"]), (e.store_bytes, m["store_bytes"]), (e.peak_bytes, m["peak_rss"]),
-                 (e.seconds["visibility"], m["visibility_s"]), (e.seconds["propagate"], m["propagate_s"])]
-        for est, meas in pairs:
-            if est and meas:
-                worst = max(worst, est / meas, meas / est)
-        rows.append(
-            f"| {name} | {m['voxels']:,} | {e.voxels:,} ({_ratio(e.voxels, m['voxels'])}) | "
-            f"{m['store_bytes'] / 1e6:,.1f} MB | {e.store_bytes / 1e6:,.1f} MB ({_ratio(e.store_bytes, m['store_bytes'])}) | "
-            f"{m['peak_rss'] / 2**30:.2f} GiB | {e.peak_bytes / 2**30:.2f} GiB ({_ratio(e.peak_bytes, m['peak_rss'])}) | "
-            f"{m['visibility_s']:.1f} | {e.seconds['visibility']:.1f} ({_ratio(e.seconds['visibility'], m['visibility_s'])}) | "
-            f"{m['sweeps']} / {e.sweeps} | {m['propagate_s']:.1f} | "
-            f"{e.seconds['propagate']:.1f} ({_ratio(e.seconds['propagate'], m['propagate_s'])}) |"
-        )
+        config = load_config(m["source"])
+        if m.get("overrides"):
+            config = config.replace(**m["overrides"](config))
+        rows.append("| " + " | ".join(_cells(name, m, estimate(config))) + " |")
     rows.append("")
-    rows.append(f"Worst ratio either way over these figures: {worst:.2f}x. In brackets: estimate / measured. "
-                "Peak: the largest RSS summed over the job's process tree (driver and dask workers). "
-                "Rows measured by `--run` ran under `nice -n 10` on a shared machine; the living room at scale 1 "
-                "is the headline run of docs/benchmarks.md.")
+    rows.append("Measured, then estimated; in brackets estimate / measured. Load: the load average when the job "
+                "started (2 cores). Peak: the largest RSS summed over the job's process tree (driver and dask "
+                "workers, sampled every 0.1 s). Job s: the whole `radiosity run` command (the estimate: its stages).")
     return "\n".join(rows)
+
+
+def _issue_r200(config):
+    from dataclasses import replace
+
+    return {"voxelization": replace(config.voxelization, resolution=32),
+            "visibility": replace(config.visibility, radius=200.0, method="parallel")}
+
+
+# Figures of other runs: the headline run of the living room at scale 1 (docs/benchmarks.md), and the run of
+# issue 23 (R = 200 on the Cornell box at resolution 32: 7 minutes, 6.9 GiB, 852 MB)
+OTHER_RUNS = {
+    "living room 1 (headline run)": SCALE1,
+    "cornell r32 parallel R200 (issue 23)": {
+        "source": str(CORNELL), "overrides": _issue_r200, "voxels": 6258, "store_bytes": 852e6,
+        "peak_rss": 6.9 * 2**30, "wall": 420.0, "from": "issue 23"},
+}
 
 
 @click.command()
@@ -145,7 +166,7 @@ def main(do_run, cases, workers, no_docs):
             store.write_text(json.dumps(measured, indent=1))
             click.echo(json.dumps(measured[name]), err=True)
     measured = {k: measured[k] for k in list(CASES) if k in measured}
-    measured["living room 1 (headline)"] = dict(SCALE1)
+    measured.update(OTHER_RUNS)
     body = table(measured)
     click.echo(body)
     if not no_docs:

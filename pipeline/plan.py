@@ -46,10 +46,11 @@ GiB = 2**30
 # R up to which the plan builds the discrete sphere itself (107 (2R + 3)^3 bytes: 40 MB at R = 30)
 EXACT_SPHERE_R = 40
 
-# Every constant of the estimate, in one place.  Fitted on the jobs of
-# ``python -m bench.plan_check --run`` (2-core AMD EPYC VM, 23.5 GiB RAM,
-# Python 3.11, numba 0.68, zarr 3.1) and the headline run of the living room
-# at scale 1; see docs/sizing.md.
+# Every constant of the estimate, in one place.  Counts, bytes and memory were
+# fitted on the jobs of ``python -m bench.plan_check --run``; the times (per
+# core) on the runs of a machine doing nothing else, the headline run of the
+# living room at scale 1 above all: a 2-core AMD EPYC VM, 23.5 GiB RAM,
+# Python 3.11, numba 0.68, zarr 3.1.  docs/sizing.md has the table.
 CALIBRATION = {
     # N / (sum over triangles of area * max |n_i| / h^2)
     "voxel_fraction": 0.9,
@@ -59,18 +60,25 @@ CALIBRATION = {
     # bytes on disk per voxel outside the visibility store (voxels/*, B, buried, octree)
     "store_bytes_per_voxel": 60.0,
     # core-seconds of the visibility: per entry, and per direction pair (parallel: its lines)
-    "parallel_core_s_per_entry": 90e-9,
-    "parallel_core_s_per_pair": 2e-4,
-    "walk_core_s_per_entry": 400e-9,
+    "parallel_core_s_per_entry": 100e-9,
+    "parallel_core_s_per_pair": 1.2e-3,
+    "walk_core_s_per_entry": 600e-9,
+    # seconds of a job whatever its size outside its stages: imports, cluster start and close, render
+    "startup_s": 6.0,
+    # seconds of the visibility stage whatever its size: workers load the kernels, the store is created
+    "visibility_fixed_s": 4.0,
     # core-seconds of a sweep per entry read (parallel: decode and gather; walk: a row entry)
-    "parallel_sweep_core_s_per_entry": 8.5e-9,
-    "walk_sweep_core_s_per_entry": 8.5e-9,
-    # core-seconds of the propagation's set-up per direction (weights, Voronoi cells, shooting)
-    "propagate_core_s_per_direction": 2e-4,
-    # core-seconds of the voxelization per voxel, and of loading the meshes per triangle
+    "parallel_sweep_core_s_per_entry": 8.7e-9,
+    "walk_sweep_core_s_per_entry": 8.7e-9,
+    # seconds of the propagation whatever its size (weights, shooting set-up, the first checkpoint)
+    "propagate_fixed_s": 0.5,
+    # core-seconds of the propagation's set-up per voxel and per direction (weights, Voronoi cells, shooting)
+    "propagate_core_s_per_voxel": 2e-6,
+    "propagate_core_s_per_direction": 2e-5,
+    # core-seconds of the voxelization per voxel
     "voxelize_core_s_per_voxel": 3e-6,
     # resident bytes of one Python process with the pipeline imported (driver or dask worker)
-    "process_bytes": 250e6,
+    "process_bytes": 220e6,
     # driver bytes per voxel while voxelizing, and during the propagation (state, gather buffers)
     "voxelize_bytes_per_voxel": 100.0,
     "propagate_bytes_per_voxel": 300.0,
@@ -79,7 +87,8 @@ CALIBRATION = {
     # a worker's bytes per voxel of the scene (octree, neighbour lists, inputs) and per entry of its task
     "worker_bytes_per_voxel": 120.0,
     "worker_bytes_per_task_entry": 12.0,
-    # the driver's transient while building Sigma_R: bytes per point of its (2R + 3)^3 box
+    # the driver's transient while building Sigma_R (before the tasks run): bytes per point of its
+    # (2R + 3)^3 box (tracemalloc of workers.sphere.discrete_sphere)
     "sphere_bytes_per_point": 107.0,
     # sweeps: ln(tolerance) / ln(rho) times this per method and accelerator
     "sweeps_factor": {"jacobi": 1.0, "gauss-seidel": 0.6, "extrapolate": 0.6, "anderson": 0.5},
@@ -241,14 +250,17 @@ def estimate(config: JobConfig, workers: int | None = None, scene=None, remote_w
     p = config.propagation
     peak = {
         "voxelize": proc + n * c["voxelize_bytes_per_voxel"],
-        "visibility": proc + sphere + (0 if remote_workers else workers * (
-            proc + n * c["worker_bytes_per_voxel"] + task_entries * c["worker_bytes_per_task_entry"])),
+        # the driver builds Sigma_R before the tasks start: the larger of the two phases
+        "visibility": proc + (0 if remote_workers else workers * proc) + max(sphere, 0 if remote_workers else workers * (
+            n * c["worker_bytes_per_voxel"] + task_entries * c["worker_bytes_per_task_entry"])),
         "propagate": proc + n * (c["propagate_bytes_per_voxel"] + p.anderson * c["anderson_bytes_per_voxel"]),
     }
     seconds = {
+        "start": c["startup_s"],
         "voxelize": n * c["voxelize_core_s_per_voxel"],
-        "visibility": vis_core_s / max(1, min(workers, cores)),
-        "propagate": (sweeps * sweep_core_s + d * c["propagate_core_s_per_direction"]) / cores,
+        "visibility": c["visibility_fixed_s"] + vis_core_s / max(1, min(workers, cores)),
+        "propagate": c["propagate_fixed_s"] + (sweeps * sweep_core_s + n * c["propagate_core_s_per_voxel"]
+                      + d * c["propagate_core_s_per_direction"]) / cores,
     }
     seconds["total"] = sum(seconds.values())
     return Plan(
