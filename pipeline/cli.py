@@ -4,6 +4,7 @@
     radiosity submit CONFIG --out JOBDIR [--scheduler ADDRESS] [--workers N]
     radiosity resume JOBDIR [--scheduler ADDRESS] [--workers N] [--detach]
     radiosity status JOBDIR
+    radiosity verify JOBDIR
 """
 
 from __future__ import annotations
@@ -128,6 +129,33 @@ def status(job_dir, as_json):
         click.echo(f"residual   {info['residual']:.3e} after sweep {info['iteration']} (error bound {info['error_bound']:.3e})")
     if "updated" in info:
         click.echo(f"updated    {time.ctime(info['updated'])}")
+
+
+@main.command()
+@click.argument("job_dir", type=click.Path(file_okay=False, exists=True))
+def verify(job_dir):
+    """Check every chunk (crc32c), shard manifest and checkpoint of a job; exit 1 if anything is damaged.
+
+    Prints what a run or resume would trace again; changes nothing.
+    """
+    from pipeline.errors import UserError
+    from pipeline.integrity import verify_job
+
+    try:
+        report = verify_job(job_dir)
+    except UserError as err:
+        click.echo(f"radiosity: {err}", err=True)
+        sys.exit(2)
+    click.echo(f"job        {Path(job_dir).resolve()}")
+    click.echo(f"checked    {report.shards} visibility shards, every array's chunks, the checkpoint")
+    for line in report.problems:
+        click.echo(f"damaged    {line}")
+    for shard, reason in sorted(report.retrace.items()):
+        click.echo(f"retrace    shard {shard}: {reason}")
+    click.echo("clean      nothing damaged" if report.clean else
+               f"result     {len(report.problems) + len(report.retrace)} problems; `radiosity resume` sets them "
+               "aside and computes them again")
+    sys.exit(0 if report.clean else 1)
 
 
 @contextlib.contextmanager

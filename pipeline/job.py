@@ -19,12 +19,17 @@ from pipeline.cluster import open_client
 from pipeline.config import JobConfig, dump_config, load_config
 from pipeline.progress import say
 from pipeline.stages import propagation_stage, render_stage, visibility_stage, voxelize_stage
-from pipeline.stores import JobDir, atomic_write_bytes, atomic_write_json
+from pipeline.integrity import ChunkDamage
+from pipeline.stores import JobDir, atomic_write_bytes, atomic_write_json, drop_shard_marker
+
+# how many times a run retraces shards found damaged while the propagation reads them
+RETRACE_ATTEMPTS = 3
 
 
 @dataclass
 class JobResult:
-    """What a run produced: the job directory, image paths, stage timings (s)."""
+    """What a run produced: the job directory, image paths, stage timings (s), and what it found damaged
+    (one line each: those shards and checkpoints were set aside and computed again)."""
 
     job_dir: Path
     images: list
@@ -35,6 +40,7 @@ class JobResult:
     shards_computed: int = 0
     iterations: int = 0
     converged: bool = False
+    damage: list = field(default_factory=list)  # what was found damaged, set aside and computed again
 
 
 def default_job_dir(config_path) -> Path:
@@ -68,21 +74,35 @@ def run(config: JobConfig | str | Path, out, *, scheduler: str | None = None, wo
         t["voxelize"] = time.perf_counter() - t0
         result.voxels = vox.n
 
-        t0 = time.perf_counter()
-        with open_client(
-            workers if workers is not None else config.cluster.workers, scheduler or config.cluster.scheduler
-        ) as client:
-            t["cluster_start"] = time.perf_counter() - t0
+        for attempt in range(RETRACE_ATTEMPTS + 1):
             t0 = time.perf_counter()
-            vis = visibility_stage(config, job, vox, client, verbose)
-            t["visibility"] = time.perf_counter() - t0
-        result.directions = int(len(vis.offsets))
-        result.visibility_reused = vis.reused
-        result.shards_computed = vis.shards_computed
+            with open_client(
+                workers if workers is not None else config.cluster.workers, scheduler or config.cluster.scheduler
+            ) as client:
+                t["cluster_start"] = t.get("cluster_start", 0.0) + time.perf_counter() - t0
+                t0 = time.perf_counter()
+                vis = visibility_stage(config, job, vox, client, verbose)
+                t["visibility"] = t.get("visibility", 0.0) + time.perf_counter() - t0
+            result.directions = int(len(vis.offsets))
+            result.visibility_reused = result.visibility_reused if attempt else vis.reused
+            result.shards_computed += vis.shards_computed
 
-        t0 = time.perf_counter()
-        rad = propagation_stage(config, job, vox, vis, verbose)
-        t["propagate"] = time.perf_counter() - t0
+            t0 = time.perf_counter()
+            try:
+                rad = propagation_stage(config, job, vox, vis, verbose)
+            except ChunkDamage as err:
+                # a chunk that checked out before the propagation and not while it read it: the sweeps
+                # check every chunk, so the checkpoints so far come from good data and are kept
+                if err.shard is None or attempt == RETRACE_ATTEMPTS:
+                    raise
+                job.found_damage(f"{err}; shard {err.shard} is traced again and the propagation resumes from "
+                                 "its last checkpoint", verbose)
+                drop_shard_marker(job, vis.key, err.shard)
+                continue
+            finally:
+                t["propagate"] = t.get("propagate", 0.0) + time.perf_counter() - t0
+            break
+        result.damage = list(job.damage)
         result.iterations = rad.iterations
         result.converged = bool(rad.history and rad.history[-1]["bound"] < config.propagation.tolerance)
 

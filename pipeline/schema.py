@@ -11,7 +11,7 @@ order of the store-format table in the documentation.
 from dataclasses import dataclass
 
 import numpy as np
-from zarr.codecs import BloscCodec, BloscShuffle
+from zarr.codecs import BloscCodec, BloscShuffle, Crc32cCodec, ZstdCodec
 
 
 @dataclass(frozen=True)
@@ -34,8 +34,12 @@ class ArraySpec:
     codec: str
 
     def compressors(self):
-        """The zarr codec for ``create_array(compressors=...)``."""
-        return CODECS[self.codec]()
+        """The zarr codecs for ``create_array(compressors=...)``: the compressor, then the crc32c.
+
+        Every chunk file ends in the crc32c of the compressed bytes before
+        it (``pipeline.integrity``): a damaged chunk is found when it is read.
+        """
+        return [CODECS[self.codec](), Crc32cCodec()]
 
     def attributes(self, **extra):
         """Attributes stored with the array: dims, units and doc, and ``extra``."""
@@ -85,7 +89,7 @@ def back_weight_codec():
 
 def default_codec():
     """zarr's own default (Zstd level 0): the small index arrays of the parallel store."""
-    return "auto"
+    return ZstdCodec(level=0, checksum=False)
 
 
 CODECS = {

@@ -5,8 +5,8 @@ Layout of ``JOBDIR``::
     config.toml            the resolved config (absolute mesh paths)
     store.zarr/            zarr v3 group, arrays declared in pipeline/schema.py
     state/visibility/KEY/  one marker file per finished visibility shard
-    state/checkpoint-*.npz B (and the last change) after the last finished sweep, float64
-    state/checkpoint.json  its iteration, file, residuals and propagation key
+    state/checkpoint-*.npz the propagation state after the last finished sweep (and the one before), float64
+    state/checkpoint.json  their iterations, files, crc32c, residuals and propagation key
     state/job.json         pid and host of the process working on the job
     state/status.json      stage, shards done, last residual (for ``radiosity status``)
     images/NAME.exr, .png  one pair per camera
@@ -15,7 +15,11 @@ Layout of ``JOBDIR``::
 Nothing a later run trusts is ever half-written: small files are written to a
 temporary name, fsynced and renamed; a visibility shard counts as done only
 when its marker exists, and the marker is written after all of its chunks;
-a checkpoint is trusted only when its key matches the current job.
+a checkpoint is trusted only when its key matches the current job.  Every
+chunk carries a crc32c and every set of chunks a manifest (a shard's in its
+marker, a whole array's in its ``manifest`` attribute), and checkpoints
+carry the crc32c of their arrays (``pipeline.integrity``): what is damaged
+is found, set aside and computed again.
 """
 
 from __future__ import annotations
@@ -31,7 +35,8 @@ from pathlib import Path
 import numpy as np
 import zarr
 
-from pipeline import schema
+from pipeline import integrity, schema
+from pipeline.progress import say
 from pipeline.schema import ARRAYS
 
 
@@ -75,6 +80,13 @@ class JobDir:
 
     def __init__(self, root):
         self.root = Path(root).resolve()
+        # what this process found damaged and set aside (one line each)
+        self.damage = []
+
+    def found_damage(self, message, verbose=True):
+        """Record (and say) that something stored was damaged and will not be used."""
+        self.damage.append(message)
+        say(f"integrity    {message}", verbose)
 
     # paths --------------------------------------------------------------
     @property
@@ -179,6 +191,8 @@ def write_array(group, spec, data, chunks=None):
     )
     if data.size:
         arr[...] = data
+    # the manifest comes after the chunks it lists: a chunk missing later is found
+    arr.attrs["manifest"] = integrity.manifest(arr.store.root, arr.path, integrity.all_chunks(arr.shape, arr.chunks))
     return arr
 
 
@@ -264,6 +278,17 @@ def write_shard_marker(marker_dir, shard: int, info: dict):
     atomic_write_json(Path(marker_dir) / shard_marker_name(shard), info)
 
 
+def read_marker(job: JobDir, key: str, shard: int):
+    """Shard ``shard``'s marker (its info and chunk manifest), or None if it is missing or unreadable."""
+    info = read_json(job.shard_marker_dir(key) / shard_marker_name(shard))
+    return info if isinstance(info, dict) else None
+
+
+def drop_shard_marker(job: JobDir, key: str, shard: int):
+    """Withdraw the marker of a damaged shard: a run traces the shard again."""
+    (job.shard_marker_dir(key) / shard_marker_name(shard)).unlink(missing_ok=True)
+
+
 def shards_done(job: JobDir, key: str) -> set[int]:
     folder = job.shard_marker_dir(key)
     if not folder.is_dir():
@@ -284,22 +309,147 @@ def drop_other_visibility_markers(job: JobDir, key: str):
 # propagation checkpoints
 
 
+def _meta_checksum(meta: dict) -> int:
+    # crc32c of checkpoint.json's own content, so that a damaged one is not trusted
+    body = {k: v for k, v in meta.items() if k != "checksum"}
+    return integrity.crc32c(json.dumps(body, sort_keys=True).encode())
+
+
 def save_checkpoint(job: JobDir, key: str, iteration: int, state: dict, history: list):
     """Store the propagation state (float64 arrays, exact) after ``iteration`` sweeps.
 
     The arrays go to a file named for its iteration and only then does the
     small JSON that points at it change, so a kill between the two leaves the
-    previous checkpoint intact and consistent.
+    previous checkpoint intact and consistent.  The JSON holds the crc32c
+    of each array and of itself, and keeps the previous checkpoint as
+    ``previous``: a damaged checkpoint costs one sweep, not the propagation.
     """
     arrays = {k: np.ascontiguousarray(v, np.float64) for k, v in state.items()}
     name = f"checkpoint-{iteration:06d}.npz"
     # straight into the file: at N = 10^6 with Anderson mixing the state is
     # 9 arrays of 24 MB, and an in-memory copy first would double that
     atomic_write_bytes(job.state / name, lambda f: np.savez(f, **arrays))
-    atomic_write_json(job.state / "checkpoint.json", {"key": key, "iteration": iteration, "file": name, "history": history})
-    for old in job.state.glob("checkpoint-*.npz"):
-        if old.name != name:
-            old.unlink(missing_ok=True)
+    meta = {"key": key, "iteration": iteration, "file": name, "history": history,
+            "crc32c": {k: integrity.crc32c(v) for k, v in arrays.items()},
+            "size": (job.state / name).stat().st_size}
+    old = _read_meta(job)
+    if old and old.get("key") == key and old.get("file") != name and (job.state / old.get("file", "")).is_file():
+        meta["previous"] = {k: v for k, v in old.items() if k not in ("previous", "checksum")}
+    meta["checksum"] = _meta_checksum(meta)
+    atomic_write_json(job.state / "checkpoint.json", meta)
+    keep = {name, meta.get("previous", {}).get("file")}
+    for old_file in job.state.glob("checkpoint-*.npz"):
+        if old_file.name not in keep:
+            old_file.unlink(missing_ok=True)
+
+
+def _read_meta(job: JobDir):
+    # checkpoint.json if it is whole (its own crc32c matches), else None
+    meta = read_json(job.state / "checkpoint.json")
+    if isinstance(meta, dict) and meta.get("checksum") == _meta_checksum(meta):
+        return meta
+    return None
+
+
+def _load_state(job: JobDir, meta: dict, n: int):
+    """The arrays of checkpoint ``meta`` if the file is whole and theirs, else the reason it is not."""
+    path = job.state / str(meta.get("file"))
+    if not path.is_file():
+        return "missing"
+    if path.stat().st_size != meta.get("size"):
+        return f"{path.stat().st_size} bytes, checkpoint.json says {meta.get('size')}"
+    try:
+        with np.load(path) as f:
+            state = {k: f[k] for k in f.files}
+    except Exception as err:  # noqa: BLE001 - a damaged zip raises many kinds (BadZipFile, zlib.error, EOFError)
+        return f"unreadable ({type(err).__name__}: {err})"
+    crcs = meta.get("crc32c") or {}
+    if set(state) != set(crcs) or any(integrity.crc32c(np.ascontiguousarray(v)) != crcs[k] for k, v in state.items()):
+        return "crc32c mismatch"
+    if any(v.shape != (n, 3) or v.dtype != np.float64 for v in state.values()) or "b" not in state:
+        return "not this job's shape"
+    return state
+
+
+def set_aside(path: Path) -> Path:
+    """Rename a damaged file to ``NAME.damaged`` (kept for inspection, never read again)."""
+    target = path.with_name(path.name + ".damaged")
+    os.replace(path, target)
+    return target
+
+
+def load_checkpoint(job: JobDir, key: str, n: int, verbose=False):
+    """(iteration, state dict of arrays, history) of a checkpoint of this propagation key, or None.
+
+    A damaged checkpoint is set aside (renamed ``*.damaged``) and the one
+    before it is used; a damaged ``checkpoint.json`` is set aside and the
+    propagation starts from sweep 0 (the file that would vouch for the
+    earlier checkpoint is the damaged one).
+    """
+    path = job.state / "checkpoint.json"
+    if not path.is_file():
+        return None
+    meta = _read_meta(job)
+    if meta is None:
+        job.found_damage(f"{path} is damaged (not whole JSON or its crc32c differs): set aside as "
+                         f"{set_aside(path).name}; the propagation starts from sweep 0", verbose)
+        return None
+    if meta.get("key") != key:
+        return None
+    for cand in (meta, meta.get("previous")):
+        if not cand:
+            continue
+        state = _load_state(job, cand, n)
+        if isinstance(state, dict):
+            if cand is not meta:
+                # the good one becomes the current checkpoint
+                cand = {**cand, "key": key}
+                cand["checksum"] = _meta_checksum(cand)
+                atomic_write_json(path, cand)
+            return int(cand["iteration"]), state, list(cand.get("history", []))
+        f = job.state / str(cand.get("file"))
+        aside = f" set aside as {set_aside(f).name};" if f.is_file() else ""
+        before = meta.get("previous") if cand is meta else None
+        then = f"resuming from the one of sweep {before['iteration']}" if before else "the propagation starts from sweep 0"
+        job.found_damage(f"checkpoint of sweep {cand.get('iteration')} ({f.name}) is damaged ({state}):{aside} {then}",
+                         verbose)
+    path.unlink(missing_ok=True)
+    return None
+
+
+def check_checkpoint(job: JobDir) -> list[str]:
+    """Problems of a job's checkpoint files, one line each (``radiosity verify``; sets nothing aside)."""
+    path = job.state / "checkpoint.json"
+    if not path.is_file():
+        return []
+    meta = _read_meta(job)
+    if meta is None:
+        return [f"{path}: damaged; the propagation would start from sweep 0"]
+    n = None
+    try:
+        import zarr
+
+        n = zarr.open_array(str(job.store_path), path=schema.VOXELS_IJK.name, mode="r").shape[0]
+    except Exception:  # noqa: BLE001 - a store without voxels: the shape is not checked
+        pass
+    out = []
+    for cand, then in ((meta, "previous"), (meta.get("previous"), "sweep 0")):
+        if not cand:
+            continue
+        state = _load_state(job, cand, n if n is not None else _rows(job, cand))
+        if isinstance(state, dict):
+            break
+        out.append(f"checkpoint of sweep {cand.get('iteration')} ({cand.get('file')}): {state}; "
+                   f"the propagation would resume from {'the one before' if then == 'previous' else 'sweep 0'}")
+    return out
+
+
+def _rows(job, meta):
+    try:
+        with np.load(job.state / str(meta.get("file"))) as f:
+            return f["b"].shape[0]
+    except Exception:  # noqa: BLE001
+        return -1
 
 
 class CheckpointWriter:
@@ -338,21 +488,6 @@ class CheckpointWriter:
         finally:
             self._pool.shutdown()
         return False
-
-
-def load_checkpoint(job: JobDir, key: str, n: int):
-    """(iteration, state dict of arrays, history) of a checkpoint of this propagation key, or None."""
-    meta = read_json(job.state / "checkpoint.json")
-    if not meta or meta.get("key") != key:
-        return None
-    try:
-        with np.load(job.state / meta["file"]) as f:
-            state = {k: f[k] for k in f.files}
-    except (OSError, ValueError, KeyError):
-        return None
-    if any(v.shape != (n, 3) for v in state.values()) or "b" not in state:
-        return None
-    return int(meta["iteration"]), state, list(meta.get("history", []))
 
 
 def visibility_rows(group):

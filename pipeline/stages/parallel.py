@@ -18,7 +18,7 @@ from typing import NamedTuple
 import numpy as np
 
 from pipeline import schema
-from pipeline.chunks import RowChunks, fsync_chunks
+from pipeline.chunks import RowChunks, seal_chunks
 from pipeline.stages.sweeps import lines_sweep
 from pipeline.stages.visibility import ShardPlan, TaskInputs, open_for_shard
 from pipeline.stores import create_back_weight, create_lines, write_array
@@ -101,6 +101,9 @@ class ParallelMethod:
     # changes: stores traced by another version are not reused.
     version = 6
     main = schema.VISIBILITY_LINES
+    # the arrays of its store: the shards write their own chunks of all but the pairs
+    arrays = (schema.VISIBILITY_LINES, schema.VISIBILITY_LINE_COUNTS, schema.VISIBILITY_LINE_HEADS,
+              schema.VISIBILITY_BACK_WEIGHT, schema.VISIBILITY_PAIRS)
     task_name = "lines"
 
     def check(self, vox):
@@ -164,11 +167,14 @@ class ParallelMethod:
         count_arr[p0:p1] = counts
         open_for_shard(store_path, schema.VISIBILITY_LINE_HEADS, key, shard)[shard, : len(heads)] = heads
         open_for_shard(store_path, schema.VISIBILITY_BACK_WEIGHT, key, shard)[shard, : len(back)] = back
-        fsync_chunks(store_path, schema.VISIBILITY_LINES, [(shard, k) for k in range(-(-total // chunk))])
-        fsync_chunks(store_path, schema.VISIBILITY_LINE_COUNTS, [(p0 // count_arr.chunks[0], 0)])
-        fsync_chunks(store_path, schema.VISIBILITY_LINE_HEADS, [(shard, 0, 0)])
-        fsync_chunks(store_path, schema.VISIBILITY_BACK_WEIGHT, [(shard, 0)])
-        return {"pairs": p1 - p0, "entries": total, "trace_seconds": t1 - t0}
+        written = (
+            (schema.VISIBILITY_LINES, [(shard, k) for k in range(-(-total // chunk))]),
+            (schema.VISIBILITY_LINE_COUNTS, [(p0 // count_arr.chunks[0], 0)]),
+            (schema.VISIBILITY_LINE_HEADS, [(shard, 0, 0)]),
+            (schema.VISIBILITY_BACK_WEIGHT, [(shard, 0)]),
+        )
+        chunks = {spec.name: seal_chunks(store_path, spec, indices) for spec, indices in written}
+        return {"pairs": p1 - p0, "entries": total, "trace_seconds": t1 - t0, "chunks": chunks}
 
     def open(self, job, vox, plan):
         group = job.open_store()
@@ -189,7 +195,7 @@ class ParallelMethod:
         layout = vis.layout
         lines = job.open_store()[schema.VISIBILITY_LINES.name]
         shards, work = line_chunks(layout, lines.chunks[1])
-        reader = RowChunks(lines, job.store_path, schema.VISIBILITY_LINES, work)
+        reader = RowChunks(lines, job.store_path, schema.VISIBILITY_LINES, work, vis.chunks[schema.VISIBILITY_LINES.name])
         what = f"{len(shards)} shards of {layout.pairs_per_shard} direction pairs ({len(work)} chunks)"
         return lines_sweep(reader, shards, layout.pairs, layout.heads, inputs), what
 

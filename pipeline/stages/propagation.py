@@ -94,7 +94,7 @@ def propagation_stage(config: JobConfig, job: JobDir, vox: Voxels, vis: Visibili
     emit_shot = emit - emit_kept  # the shot voxels' E, added back at the end
 
     key = propagation_key(vox, vis, config, shot)
-    start = load_checkpoint(job, key, n)
+    start = load_checkpoint(job, key, n, verbose)
     it0, state, history = start if start else (0, {"b": emit_sweep.copy()}, [])
     if start:
         say(f"propagate    resuming from the checkpoint of sweep {it0}", verbose)

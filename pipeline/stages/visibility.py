@@ -11,6 +11,8 @@ over the shards' back-hit weights.  A method object provides:
 ``name``, ``version``
     the ``[visibility] method`` it implements, and the version of its rules
     (part of the store's key).
+``main``, ``arrays``
+    its main array (the one the sweeps stream) and all the arrays of its store.
 ``check(vox)``
     raise if the method cannot take the scene.
 ``plan(spec, vox, key, offsets, existing)``
@@ -24,7 +26,8 @@ over the shards' back-hit weights.  A method object provides:
     the worker-side inputs, from the common :class:`TaskInputs`.
 ``trace(store_path, key, shard, args, inputs, threads)``
     the task body: trace one shard, write and fsync its chunks; returns the
-    marker's info.
+    marker's info, with ``chunks``: the manifest of every chunk it wrote
+    (``pipeline.chunks.seal_chunks``).
 ``open(job, vox, plan)``
     the method's part of :class:`Visibility` and the back-hit weights
     ``(N,) float64`` summed over the shards.
@@ -37,19 +40,22 @@ from __future__ import annotations
 import math
 import os
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any, NamedTuple
 
 import numpy as np
 
 from pipeline import schema
 from pipeline.config import JobConfig
+from pipeline.integrity import check_shard, check_whole_array, checksummed
 from pipeline.progress import Progress, say
 from pipeline.stages.keys import digest
 from pipeline.stages.voxelize import Voxels
 from pipeline.stores import (
     JobDir,
     drop_other_visibility_markers,
+    drop_shard_marker,
+    read_marker,
     remove_path,
     shards_done,
     write_array,
@@ -73,7 +79,9 @@ class Visibility:
     that meet a surface from behind carry more than half their weight
     (``workers.buried``; also stored as ``visibility/buried``), layout : the
     method's own part (``pipeline.stages.walk.WalkLayout`` or
-    ``pipeline.stages.parallel.LinesLayout``).
+    ``pipeline.stages.parallel.LinesLayout``), chunks : the shards'
+    manifests, ``{array name: {chunk key: (entry, shard)}}``, against which
+    the sweeps check every chunk they read (``pipeline.chunks.ChunkSource``).
     """
 
     key: str
@@ -85,6 +93,7 @@ class Visibility:
     shards_computed: int
     buried: np.ndarray
     layout: Any
+    chunks: dict = field(default_factory=dict)
 
 
 @dataclass(frozen=True)
@@ -141,7 +150,7 @@ def visibility_stage(config: JobConfig, job: JobDir, vox: Voxels, client, verbos
     offsets, solid = discrete_sphere(spec.radius)
     key = visibility_key(vox, spec.radius, method.name)
     group = job.open_store()
-    plan = method.plan(spec, vox, key, offsets, group.get(method.main.name))
+    plan = method.plan(spec, vox, key, offsets, _existing(group, method))
     if not plan.matches:
         drop_other_visibility_markers(job, key)
         remove_path(job.shard_marker_dir(key))
@@ -151,6 +160,13 @@ def visibility_stage(config: JobConfig, job: JobDir, vox: Voxels, client, verbos
         write_array(group, schema.DIRECTIONS_OFFSET, offsets)
         write_array(group, schema.DIRECTIONS_SOLID_ANGLE, solid)
         method.create(group, plan, spec, key, vox, offsets)
+    else:
+        _check_whole_arrays(job, group, method, plan, offsets, solid, verbose)
+    chunks, bad = _shard_manifests(job, key, method, shards_done(job, key) if plan.matches else set())
+    for shard, reason in sorted(bad.items()):
+        job.found_damage(f"visibility shard {shard} of store {key}: {reason}; its marker is dropped and the "
+                         "shard traced again", verbose)
+        drop_shard_marker(job, key, shard)
     done = shards_done(job, key) if plan.matches else set()
     todo = [(s, args) for s, args in plan.tasks if s not in done]
     if not todo:
@@ -160,9 +176,65 @@ def visibility_stage(config: JobConfig, job: JobDir, vox: Voxels, client, verbos
             say(f"visibility   resuming: {len(done)}/{plan.total} shards already done, {len(todo)} to trace", verbose)
         say(f"{method.summary(plan, spec, vox, offsets)} on {len(client.scheduler_info()['workers'])} workers", verbose)
         run_shards(client, job, method, key, todo, len(done), plan.total, verbose)
+        new, bad = _shard_manifests(job, key, method, {s for s, _ in todo})
+        if bad:
+            shard, reason = min(bad.items())
+            raise RuntimeError(f"{job.root}: visibility shard {shard} is damaged just after it was traced ({reason})")
+        for array, entries in new.items():
+            chunks.setdefault(array, {}).update(entries)
     layout, back = method.open(job, vox, plan)
     return Visibility(key, method.name, offsets, solid, not todo, plan.total, len(todo),
-                      _buried(job, vox, offsets, solid, back), layout)
+                      _buried(job, vox, offsets, solid, back), layout, chunks)
+
+
+def _existing(group, method):
+    """The method's main array if it is there, readable and checksummed (else the store is traced again)."""
+    try:
+        arr = group.get(method.main.name)
+        if arr is None or not all(checksummed(group[a.name]) for a in method.arrays):
+            return None
+        return arr
+    except Exception:  # noqa: BLE001 - metadata zarr cannot read: nothing of that store is trusted
+        return None
+
+
+def _check_whole_arrays(job, group, method, plan, offsets, solid, verbose):
+    """Rewrite the sphere's arrays (and the parallel store's pairs) if damaged: the shards read them."""
+    arrays = {schema.DIRECTIONS_OFFSET: offsets, schema.DIRECTIONS_SOLID_ANGLE: solid}
+    if schema.VISIBILITY_PAIRS in method.arrays:
+        arrays[schema.VISIBILITY_PAIRS] = plan.extra["pairs"]
+    for spec, data in arrays.items():
+        try:
+            problems = check_whole_array(job.store_path, group[spec.name], spec.name)
+        except Exception as err:  # noqa: BLE001 - unreadable metadata
+            problems = [("-", f"unreadable ({err})")]
+        if problems:
+            chunk, reason = problems[0]
+            job.found_damage(f"{spec.name} chunk {chunk} is damaged ({reason}): written again", verbose)
+            write_array(group, spec, data)
+
+
+def _shard_manifests(job, key, method, shards):
+    """The manifests of ``shards`` whose chunks check out, ``{array: {chunk key: (entry, shard)}}``, and
+    ``{shard: reason}`` for the others.
+
+    Every chunk is checked for existence and size; those of the small
+    arrays that the stage reads at once (everything but the main array,
+    which the sweeps check as they read it) for their crc32c too.
+    """
+    full = {a.name for a in method.arrays if a is not method.main}
+    chunks, bad = {}, {}
+    for shard in sorted(shards):
+        marker = read_marker(job, key, shard)
+        reason = check_shard(job.store_path, marker, full, shard)
+        if reason:
+            bad[shard] = reason
+            continue
+        for array, entries in marker["chunks"].items():
+            mine = chunks.setdefault(array, {})
+            for chunk, entry in entries.items():
+                mine[chunk] = (entry, shard)
+    return chunks, bad
 
 
 def _buried(job, vox, offsets, solid, back):

@@ -9,12 +9,13 @@ rows_sweep``).  See ``pipeline.stages.visibility`` for the interface.
 from __future__ import annotations
 
 import math
+import types
 from typing import NamedTuple
 
 import numpy as np
 
 from pipeline import schema
-from pipeline.chunks import chunk_range, fsync_chunks
+from pipeline.chunks import ChunkSource, blosc_for, chunk_range, read_rows_chunk, seal_chunks
 from pipeline.stages.sweeps import rows_sweep
 from pipeline.stages.visibility import ShardPlan, open_for_shard, shard_ranges
 from pipeline.stores import create_back_weight, create_visibility
@@ -37,6 +38,8 @@ class WalkMethod:
     # by another version are not reused.
     version = 6
     main = schema.VISIBILITY_HITS
+    # the arrays of its store that the shards write (each shard its own chunks)
+    arrays = (schema.VISIBILITY_HITS, schema.VISIBILITY_BACK_WEIGHT)
     task_name = "visibility"
 
     def check(self, vox):
@@ -75,10 +78,13 @@ class WalkMethod:
         arr[start:stop] = hits
         back_arr = open_for_shard(store_path, schema.VISIBILITY_BACK_WEIGHT, key, shard)
         back_arr[0, start:stop] = back
-        fsync_chunks(store_path, schema.VISIBILITY_HITS, [(c, 0) for c in chunk_range(start, stop, arr.chunks[0])])
-        fsync_chunks(store_path, schema.VISIBILITY_BACK_WEIGHT,
-                     [(0, c) for c in chunk_range(start, stop, back_arr.chunks[1])])
-        return {"rows": stop - start}
+        chunks = {
+            schema.VISIBILITY_HITS.name: seal_chunks(
+                store_path, schema.VISIBILITY_HITS, [(c, 0) for c in chunk_range(start, stop, arr.chunks[0])]),
+            schema.VISIBILITY_BACK_WEIGHT.name: seal_chunks(
+                store_path, schema.VISIBILITY_BACK_WEIGHT, [(0, c) for c in chunk_range(start, stop, back_arr.chunks[1])]),
+        }
+        return {"rows": stop - start, "chunks": chunks}
 
     def open(self, job, vox, plan):
         back = np.asarray(job.open_store()[schema.VISIBILITY_BACK_WEIGHT.name][0, : vox.n], np.float64)
@@ -90,8 +96,15 @@ class WalkMethod:
         chunk = hits.chunks[0]
         n_chunks = math.ceil(n / chunk) if n else 0
 
+        codec = blosc_for(hits)
+        source = ChunkSource(job.store_path, schema.VISIBILITY_HITS, vis.chunks[schema.VISIBILITY_HITS.name])
+        local = types.SimpleNamespace(buf=None)  # the compressed bytes; prefetched reads from one thread
+
         def read(c):
-            return np.asarray(hits[c * chunk : min(n, (c + 1) * chunk)])
+            rows = min(n, (c + 1) * chunk) - c * chunk
+            if codec is None:
+                return np.asarray(hits[c * chunk : c * chunk + rows])
+            return read_rows_chunk(hits, source, codec, (c, 0), rows, local)
 
         return rows_sweep(read, n_chunks, chunk, method, inputs), f"{n_chunks} chunks of {chunk} rows"
 
