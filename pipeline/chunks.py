@@ -68,6 +68,17 @@ def seal_chunks(store_path, spec, indices) -> dict:
     return manifest(store_path, spec.name, indices)
 
 
+def clear_chunks(store_path, spec, indices):
+    """Delete chunks ``indices`` of array ``spec`` before a shard writes them again.
+
+    A shard owns its chunks; writing part of a chunk makes zarr read the
+    old one first, and a damaged old chunk must neither fail that nor leak
+    into the new one.
+    """
+    for index in indices:
+        chunk_path(store_path, spec, index).unlink(missing_ok=True)
+
+
 def read_rows_chunk(arr, source, codec, index, rows, local):
     """Chunk ``index`` of a 2-d array of row chunks as ``(rows, columns)``, checked by ``source`` (``ChunkSource``).
 

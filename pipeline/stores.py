@@ -388,6 +388,9 @@ def load_checkpoint(job: JobDir, key: str, n: int, verbose=False):
     """
     path = job.state / "checkpoint.json"
     if not path.is_file():
+        if any(job.state.glob("checkpoint-*.npz")):
+            job.found_damage(f"{path} is missing (deleted, or the job was stopped before it was first written): "
+                             "the propagation starts from sweep 0", verbose)
         return None
     meta = _read_meta(job)
     if meta is None:
@@ -421,6 +424,8 @@ def check_checkpoint(job: JobDir) -> list[str]:
     """Problems of a job's checkpoint files, one line each (``radiosity verify``; sets nothing aside)."""
     path = job.state / "checkpoint.json"
     if not path.is_file():
+        if any(job.state.glob("checkpoint-*.npz")):
+            return [f"{path}: missing next to checkpoint files; the propagation would start from sweep 0"]
         return []
     meta = _read_meta(job)
     if meta is None:

@@ -18,7 +18,7 @@ from typing import NamedTuple
 import numpy as np
 
 from pipeline import schema
-from pipeline.chunks import RowChunks, seal_chunks
+from pipeline.chunks import RowChunks, clear_chunks, seal_chunks
 from pipeline.stages.sweeps import lines_sweep
 from pipeline.stages.visibility import ShardPlan, TaskInputs, open_for_shard
 from pipeline.stores import create_back_weight, create_lines, write_array
@@ -162,17 +162,19 @@ class ParallelMethod:
         del entries
         total = len(rows)
         t1 = time.perf_counter()
-        lines[shard, :total] = rows
         count_arr = open_for_shard(store_path, schema.VISIBILITY_LINE_COUNTS, key, shard)
-        count_arr[p0:p1] = counts
-        open_for_shard(store_path, schema.VISIBILITY_LINE_HEADS, key, shard)[shard, : len(heads)] = heads
-        open_for_shard(store_path, schema.VISIBILITY_BACK_WEIGHT, key, shard)[shard, : len(back)] = back
         written = (
             (schema.VISIBILITY_LINES, [(shard, k) for k in range(-(-total // chunk))]),
             (schema.VISIBILITY_LINE_COUNTS, [(p0 // count_arr.chunks[0], 0)]),
             (schema.VISIBILITY_LINE_HEADS, [(shard, 0, 0)]),
             (schema.VISIBILITY_BACK_WEIGHT, [(shard, 0)]),
         )
+        for spec, indices in written:
+            clear_chunks(store_path, spec, indices)
+        lines[shard, :total] = rows
+        count_arr[p0:p1] = counts
+        open_for_shard(store_path, schema.VISIBILITY_LINE_HEADS, key, shard)[shard, : len(heads)] = heads
+        open_for_shard(store_path, schema.VISIBILITY_BACK_WEIGHT, key, shard)[shard, : len(back)] = back
         chunks = {spec.name: seal_chunks(store_path, spec, indices) for spec, indices in written}
         return {"pairs": p1 - p0, "entries": total, "trace_seconds": t1 - t0, "chunks": chunks}
 

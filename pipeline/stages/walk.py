@@ -15,7 +15,7 @@ from typing import NamedTuple
 import numpy as np
 
 from pipeline import schema
-from pipeline.chunks import ChunkSource, blosc_for, chunk_range, read_rows_chunk, seal_chunks
+from pipeline.chunks import ChunkSource, blosc_for, chunk_range, clear_chunks, read_rows_chunk, seal_chunks
 from pipeline.stages.sweeps import rows_sweep
 from pipeline.stages.visibility import ShardPlan, open_for_shard, shard_ranges
 from pipeline.stores import create_back_weight, create_visibility
@@ -75,15 +75,16 @@ class WalkMethod:
         hits = trace_rows(Octree(t.children, t.depth, t.dims), VoxelSet(t.ijk, t.nq, t.crease), t.offsets, start, stop, width)
         back = back_weight_rows(hits, start, t.nq, t.offsets, t.solid)
         arr = open_for_shard(store_path, schema.VISIBILITY_HITS, key, shard)
-        arr[start:stop] = hits
         back_arr = open_for_shard(store_path, schema.VISIBILITY_BACK_WEIGHT, key, shard)
+        written = (
+            (schema.VISIBILITY_HITS, [(c, 0) for c in chunk_range(start, stop, arr.chunks[0])]),
+            (schema.VISIBILITY_BACK_WEIGHT, [(0, c) for c in chunk_range(start, stop, back_arr.chunks[1])]),
+        )
+        for spec, indices in written:
+            clear_chunks(store_path, spec, indices)
+        arr[start:stop] = hits
         back_arr[0, start:stop] = back
-        chunks = {
-            schema.VISIBILITY_HITS.name: seal_chunks(
-                store_path, schema.VISIBILITY_HITS, [(c, 0) for c in chunk_range(start, stop, arr.chunks[0])]),
-            schema.VISIBILITY_BACK_WEIGHT.name: seal_chunks(
-                store_path, schema.VISIBILITY_BACK_WEIGHT, [(0, c) for c in chunk_range(start, stop, back_arr.chunks[1])]),
-        }
+        chunks = {spec.name: seal_chunks(store_path, spec, indices) for spec, indices in written}
         return {"rows": stop - start, "chunks": chunks}
 
     def open(self, job, vox, plan):
