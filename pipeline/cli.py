@@ -5,6 +5,7 @@
     radiosity resume JOBDIR [--scheduler ADDRESS] [--workers N] [--detach]
     radiosity status JOBDIR
     radiosity plan CONFIG [--workers N] [--json]
+    radiosity verify JOBDIR
 """
 
 from __future__ import annotations
@@ -153,6 +154,33 @@ def plan(config, workers, as_json):
         click.echo(json.dumps(est.as_dict(), indent=1, sort_keys=True))
     else:
         click.echo(est.table())
+
+
+@main.command()
+@click.argument("job_dir", type=click.Path(file_okay=False, exists=True))
+def verify(job_dir):
+    """Check every chunk (crc32c), shard manifest and checkpoint of a job; exit 1 if anything is damaged.
+
+    Prints what a run or resume would trace again; changes nothing.
+    """
+    from pipeline.errors import UserError
+    from pipeline.integrity import verify_job
+
+    try:
+        report = verify_job(job_dir)
+    except UserError as err:
+        click.echo(f"radiosity: {err}", err=True)
+        sys.exit(2)
+    click.echo(f"job        {Path(job_dir).resolve()}")
+    click.echo(f"checked    {report.shards} visibility shards, every array's chunks, the checkpoint")
+    for line in report.problems:
+        click.echo(f"damaged    {line}")
+    for shard, reason in sorted(report.retrace.items()):
+        click.echo(f"retrace    shard {shard}: {reason}")
+    click.echo("clean      nothing damaged" if report.clean else
+               f"result     {len(report.problems) + len(report.retrace)} problems; `radiosity resume` sets them "
+               "aside and computes them again")
+    sys.exit(0 if report.clean else 1)
 
 
 @contextlib.contextmanager

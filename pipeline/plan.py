@@ -31,7 +31,6 @@ that one (docs/sizing.md).
 from __future__ import annotations
 
 import math
-import os
 import shutil
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
