@@ -4,21 +4,30 @@
     radiosity submit CONFIG --out JOBDIR [--scheduler ADDRESS] [--workers N]
     radiosity resume JOBDIR [--scheduler ADDRESS] [--workers N] [--detach]
     radiosity status JOBDIR
+
+A user's error (a bad config, mesh, path or scheduler, a full disk) prints
+one line, ``radiosity: <message>``, and exits with status 2; ``--debug`` (or
+``RADIOSITY_DEBUG=1``) prints the traceback as well.
 """
 
 from __future__ import annotations
 
 import contextlib
+import functools
 import json
 import os
 import subprocess
 import sys
 import time
+import traceback
+import warnings
 from pathlib import Path
 
 import click
 
-from pipeline.config import ConfigError
+from pipeline.errors import UserError, user_message
+
+USER_ERROR_STATUS = 2
 
 DEFAULT_CONFIG = Path(__file__).resolve().parent.parent / "configs" / "cornell_box" / "cornell_box.toml"
 
@@ -27,30 +36,76 @@ def _config_path(config):
     if config is not None:
         return Path(config)
     if not DEFAULT_CONFIG.is_file():
-        raise click.ClickException(
+        raise UserError(
             f"the embedded default scene is missing ({DEFAULT_CONFIG}); install the project with `pip install -e .` "
             "from its checkout, or pass a CONFIG"
         )
     return DEFAULT_CONFIG
 
 
+def _debug() -> bool:
+    ctx = click.get_current_context(silent=True)
+    if ctx is not None and ctx.find_root().params.get("debug"):
+        return True
+    return os.environ.get("RADIOSITY_DEBUG", "").strip().lower() in ("1", "true", "yes", "on")
+
+
 def _fail_cleanly(fn):
-    # Config and input errors are the user's to fix: one line, no traceback.
-    import functools
+    """Print a user's error as one line ``radiosity: <message>`` and exit with status 2 (``--debug``: the traceback too).
+
+    Other errors are bugs and keep their traceback, except a ``RuntimeError``
+    (a job already running, a store replaced under a shard), which is one
+    line with status 1.
+    """
 
     @functools.wraps(fn)
     def wrapper(*args, **kwargs):
         try:
             return fn(*args, **kwargs)
-        except (ConfigError, FileNotFoundError, RuntimeError) as err:
-            raise click.ClickException(str(err)) from None
+        except Exception as err:
+            message, status = user_message(err), USER_ERROR_STATUS
+            if message is None and isinstance(err, FileNotFoundError) and err.errno is None:
+                message = str(err)  # "JOBDIR: not a job directory (no config.toml)"
+            if message is None and isinstance(err, RuntimeError):
+                message, status = " ".join(str(err).split()), 1
+            if message is None:
+                raise
+            if _debug():
+                traceback.print_exc()
+            click.echo(f"radiosity: {message}", err=True)
+            sys.exit(status)
 
     return wrapper
 
 
+def _check_workers(workers):
+    if workers is not None and workers < 1:
+        raise UserError(f"--workers: must be >= 1, got {workers}")
+
+
+def _show_warning(message, category, filename, lineno, file=None, line=None):
+    # the pipeline's warnings name their file and key already: one line each
+    text = " ".join(str(message).split())
+    click.echo(f"radiosity: warning: {text}", err=True)
+
+
+def _version() -> str:
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return version("discrete-radiosity")
+    except PackageNotFoundError:
+        return "unknown (not installed)"
+
+
 @click.group()
-def main():
+@click.option("--debug", is_flag=True, envvar="RADIOSITY_DEBUG",
+              help="on an error, print the traceback as well as the one-line message (or RADIOSITY_DEBUG=1)")
+@click.version_option(_version(), "--version", prog_name="radiosity", message="%(prog)s %(version)s")
+def main(debug):
     """Discrete radiosity (Malgouyres): voxel-space global illumination, out of core on dask."""
+    if not (debug or _debug()):
+        warnings.showwarning = _show_warning
 
 
 @main.command()
@@ -64,6 +119,7 @@ def run(config, out, scheduler, workers, quiet):
     """Run a job; without CONFIG, the embedded Cornell box."""
     from pipeline.job import default_job_dir, run as run_job
 
+    _check_workers(workers)
     path = _config_path(config)
     out = Path(out) if out else default_job_dir(path)
     click.echo(f"job          {out.resolve()}  (config {path})")
@@ -81,6 +137,7 @@ def submit(config, out, scheduler, workers):
     """Start a job detached; returns at once and prints the job directory."""
     from pipeline.config import load_config
 
+    _check_workers(workers)
     load_config(config)  # fail now, not in the background
     out = Path(out).resolve()
     out.mkdir(parents=True, exist_ok=True)
@@ -97,6 +154,7 @@ def resume(job_dir, scheduler, workers, detach):
     """Finish an interrupted job without recomputing finished shards."""
     from pipeline.job import resume as resume_job
 
+    _check_workers(workers)
     if detach:
         _detach(_command("resume", str(Path(job_dir).resolve()), scheduler=scheduler, workers=workers),
                 Path(job_dir).resolve())
@@ -119,8 +177,18 @@ def status(job_dir, as_json):
         return
     stage = info.get("stage", "not started")
     click.echo(f"job        {Path(job_dir).resolve()}")
-    state = "running" if info["running"] else ("finished" if info.get("finished") else "not running (interrupted or not started)")
-    click.echo(f"state      {state}" + (f" (pid {info['pid']} on {info['host']})" if info["running"] else ""))
+    failed = not info["running"] and not info.get("finished") and info.get("failed")
+    if info["running"]:
+        state = f"running (pid {info['pid']} on {info['host']})"
+    elif info.get("finished"):
+        state = "finished"
+    elif failed:
+        state = f"failed; after fixing it: radiosity resume {Path(job_dir).resolve()}"
+    else:
+        state = "not running (interrupted or not started)"
+    click.echo(f"state      {state}")
+    if failed:
+        click.echo(f"error      {info.get('error')}")
     click.echo(f"stage      {stage}")
     if "shards_total" in info:
         click.echo(f"shards     {info.get('shards_done', 0)}/{info['shards_total']} visibility shards done")

@@ -20,8 +20,10 @@ import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from pipeline.errors import UserError
 
-class ConfigError(ValueError):
+
+class ConfigError(UserError, ValueError):
     """A config file is missing a key or holds a bad value; the message names both."""
 
 
@@ -119,10 +121,19 @@ class CameraSpec:
 @dataclass(frozen=True)
 class ClusterSpec:
     """workers : LocalCluster worker processes (0: one per core).
-    scheduler : address of an existing dask scheduler, or None for a LocalCluster."""
+    scheduler : address of an existing dask scheduler, or None for a LocalCluster.
+    connect_timeout : seconds to reach the scheduler before the job fails.
+    worker_wait : seconds a job waits with no worker connected before it fails.
+    tls_ca_file, tls_cert, tls_key : absolute paths of the TLS CA bundle, client
+        certificate and key for a ``tls://`` scheduler, or None."""
 
     workers: int = 0
     scheduler: str | None = None
+    connect_timeout: float = 5.0
+    worker_wait: float = 60.0
+    tls_ca_file: Path | None = None
+    tls_cert: Path | None = None
+    tls_key: Path | None = None
 
 
 @dataclass(frozen=True)
@@ -242,6 +253,18 @@ KEYS: tuple[Key, ...] = (
         "LocalCluster worker processes; 0 is one per core", lo=0),
     Key("[cluster]", "scheduler", "string", ClusterSpec.scheduler,
         "address of an existing dask scheduler; unset starts a LocalCluster"),
+    Key("[cluster]", "connect_timeout", "number", ClusterSpec.connect_timeout,
+        "seconds to reach the scheduler (before voxelizing) before the job fails, naming the address",
+        lo=0.0, lo_open=True),
+    Key("[cluster]", "worker_wait", "number", ClusterSpec.worker_wait,
+        "seconds the job waits while no worker is connected (none yet, or all gone) before it fails; "
+        "it warns at once", lo=0.0),
+    Key("[cluster]", "tls_ca_file", "path", ClusterSpec.tls_ca_file,
+        "CA bundle (PEM) that signs the scheduler's certificate, for a `tls://` scheduler"),
+    Key("[cluster]", "tls_cert", "path", ClusterSpec.tls_cert,
+        "client certificate (PEM) for a `tls://` scheduler; may hold the key too"),
+    Key("[cluster]", "tls_key", "path", ClusterSpec.tls_key,
+        "client private key (PEM) for a `tls://` scheduler, when not in `tls_cert`"),
 )
 
 _KEY = {(k.section, k.key): k for k in KEYS}
@@ -361,6 +384,9 @@ def load_config(path) -> JobConfig:
         text = source.read_text()
     except OSError as err:
         raise ConfigError(f"{source}: cannot read config: {err.strerror}") from None
+    except UnicodeDecodeError as err:
+        raise ConfigError(f"{source}: not UTF-8 text (byte {err.start} is {err.object[err.start]:#04x}); "
+                          "save the config as UTF-8") from None
     try:
         raw = tomllib.loads(text)
     except tomllib.TOMLDecodeError as err:
@@ -475,7 +501,17 @@ def parse_config(raw: dict, source: Path) -> JobConfig:
         cameras.append(cam)
 
     r = _Reader(source, "[cluster]", raw.get("cluster", {}))
-    cluster = ClusterSpec(workers=r.read("workers"), scheduler=r.read("scheduler"))
+    tls = {}
+    for key in ("tls_ca_file", "tls_cert", "tls_key"):
+        value = r.read(key)
+        if value is not None:
+            value = Path(value) if Path(value).is_absolute() else source.parent / value
+            if not value.is_file():
+                r.fail(key, f"file not found: {value}")
+            value = value.resolve()
+        tls[key] = value
+    cluster = ClusterSpec(workers=r.read("workers"), scheduler=r.read("scheduler"),
+                          connect_timeout=r.read("connect_timeout"), worker_wait=r.read("worker_wait"), **tls)
     r.done()
 
     return JobConfig(
@@ -536,7 +572,12 @@ def dump_config(config: JobConfig) -> str:
             f"height = {c.height}",
             "",
         ]
-    out += ["[cluster]", f"workers = {config.cluster.workers}"]
-    if config.cluster.scheduler:
-        out.append(f'scheduler = "{config.cluster.scheduler}"')
+    cl = config.cluster
+    out += ["[cluster]", f"workers = {cl.workers}", f"connect_timeout = {cl.connect_timeout!r}",
+            f"worker_wait = {cl.worker_wait!r}"]
+    if cl.scheduler:
+        out.append(f'scheduler = "{cl.scheduler}"')
+    for key in ("tls_ca_file", "tls_cert", "tls_key"):
+        if getattr(cl, key) is not None:
+            out.append(f"{key} = {str(getattr(cl, key))!r}".replace("'", '"'))
     return "\n".join(out) + "\n"

@@ -10,13 +10,18 @@ config that changes only materials or lights reuses the visibility store.
 
 from __future__ import annotations
 
+import contextlib
 import json
+import os
+import tempfile
 import time
+import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from pipeline.cluster import open_client
+from pipeline.cluster import check_workers, open_client, security_for
 from pipeline.config import JobConfig, dump_config, load_config
+from pipeline.errors import directory_error, disk_full, is_disk_full, user_message
 from pipeline.progress import say
 from pipeline.stages import propagation_stage, render_stage, visibility_stage, voxelize_stage
 from pipeline.stores import JobDir, atomic_write_bytes, atomic_write_json
@@ -54,25 +59,36 @@ def run(config: JobConfig | str | Path, out, *, scheduler: str | None = None, wo
     """
     if not isinstance(config, JobConfig):
         config = load_config(config)
+    check_workers(workers)
     job = JobDir(out)
-    job.root.mkdir(parents=True, exist_ok=True)
+    _prepare_job_dir(job.root)
     job.claim(f"run {config.source}")
+    sizes = {}
     try:
         atomic_write_bytes(job.config_path, dump_config(config).encode())
         result = JobResult(job_dir=job.root, images=[])
         t = {}
+        job.set_status(stage="cluster", finished=False, failed=False, error=None)
 
-        t0 = time.perf_counter()
-        job.set_status(stage="voxelize", finished=False)
-        vox = voxelize_stage(config, job, verbose)
-        t["voxelize"] = time.perf_counter() - t0
-        result.voxels = vox.n
-
-        t0 = time.perf_counter()
-        with open_client(
-            workers if workers is not None else config.cluster.workers, scheduler or config.cluster.scheduler
-        ) as client:
+        with contextlib.ExitStack() as cluster:
+            # the cluster first: a bad or unreachable scheduler fails the job
+            # in seconds, before the voxelization's minutes
+            t0 = time.perf_counter()
+            client = cluster.enter_context(open_client(
+                workers if workers is not None else config.cluster.workers, scheduler or config.cluster.scheduler,
+                connect_timeout=config.cluster.connect_timeout,
+                security=security_for(config.cluster.tls_ca_file, config.cluster.tls_cert, config.cluster.tls_key),
+            ))
             t["cluster_start"] = time.perf_counter() - t0
+
+            t0 = time.perf_counter()
+            job.set_status(stage="voxelize")
+            vox = voxelize_stage(config, job, verbose)
+            t["voxelize"] = time.perf_counter() - t0
+            result.voxels = vox.n
+            _warn_if_dark(config, vox)
+            sizes["visibility"] = _visibility_bytes(vox.n, config.visibility.radius)
+
             t0 = time.perf_counter()
             vis = visibility_stage(config, job, vox, client, verbose)
             t["visibility"] = time.perf_counter() - t0
@@ -102,8 +118,59 @@ def run(config: JobConfig | str | Path, out, *, scheduler: str | None = None, wo
         for exr, png in result.images:
             say(f"images       {png}\n             {exr}", verbose)
         return result
+    except KeyboardInterrupt:
+        raise
+    except BaseException as err:
+        if is_disk_full(err):
+            full = disk_full(err, job.root, sizes.get("visibility"))
+            _record_failure(job, full)
+            raise full from err
+        _record_failure(job, err)
+        raise
     finally:
         job.release()
+
+
+def _prepare_job_dir(root: Path):
+    # a job directory that cannot be created or written fails here, in one
+    # line, not in the middle of a stage
+    try:
+        root.mkdir(parents=True, exist_ok=True)
+        (root / "state").mkdir(exist_ok=True)
+        fd, probe = tempfile.mkstemp(dir=root / "state", prefix=".probe.")
+        os.close(fd)
+        os.unlink(probe)
+    except OSError as err:
+        if is_disk_full(err):
+            raise disk_full(err, root) from None
+        raise directory_error(root, err) from None
+
+
+def _record_failure(job: JobDir, err: BaseException):
+    # `radiosity status` shows a failed job as failed, with its error line
+    line = user_message(err) or f"{type(err).__name__}: {' '.join(str(err).split())}"
+    try:
+        job.set_status(failed=True, error=line)
+    except OSError:  # a full or read-only disk: the error itself still reaches the user
+        pass
+
+
+def _visibility_bytes(n: int, radius: float) -> int:
+    # at most N |Sigma_R| / 2 int32 entries before compression (docs/cluster.md, Sizing a job)
+    from workers.sphere import discrete_sphere
+
+    return int(n) * len(discrete_sphere(radius)[0]) // 2 * 4
+
+
+def _warn_if_dark(config: JobConfig, vox):
+    # with no emitting voxel and a black background the answer is B = 0
+    if any(config.scene.background):
+        return
+    emits = vox.exitance.max(axis=1) > 0  # (M,) per material
+    if (emits[vox.material] & (vox.emission_weight > 0)).any():
+        return
+    warnings.warn(f"{config.source}: nothing emits light (no material with an exitance or MTL Ke > 0 covers a voxel) "
+                  "and [scene] background is black: B is 0 everywhere and the images are black", stacklevel=3)
 
 
 def resume(job_dir, *, scheduler: str | None = None, workers: int | None = None, verbose=True) -> JobResult:

@@ -97,10 +97,14 @@ def load_scene(config: JobConfig) -> Scene:
 def _load_object(mesh_path: Path, override: int | None, table: "_MaterialTable", source: Path):
     """Yield ``(triangles (n, 3, 3), corner normals (n, 3, 3), material index)`` per submesh."""
     submeshes = _read_submeshes(mesh_path)
+    _check_finite(mesh_path, submeshes)
 
     # One degeneracy threshold for the whole file, from its world-space bounds.
     corners = np.concatenate([m.vertices[m.faces].reshape(-1, 3) for _, m in submeshes])
     diagonal2 = float(np.sum((corners.max(axis=0) - corners.min(axis=0)) ** 2))
+    if diagonal2 == 0.0:
+        raise ConfigError(f"{mesh_path}: all {len(corners)} triangle corners coincide at "
+                          f"{corners[0].tolist()}: the mesh has no extent; nothing to load")
     min_area = DEGENERATE_AREA * diagonal2
 
     kept_any = False
@@ -118,6 +122,26 @@ def _load_object(mesh_path: Path, override: int | None, table: "_MaterialTable",
         yield vertices[faces], _corner_normals(vertices, faces), material
     if not kept_any:
         raise ConfigError(f"{mesh_path}: every triangle is degenerate (zero area); nothing to load")
+
+
+def _check_finite(mesh_path: Path, submeshes):
+    """Refuse a vertex with a NaN or infinite coordinate, naming it: it would poison the bounds and the grid.
+
+    The index counts the vertices of the file's submeshes in order (for a
+    single-part OBJ or PLY, the file's own vertex order, from 0).
+    """
+    base = 0
+    for name, mesh in submeshes:
+        vertices = np.asarray(mesh.vertices, np.float64)
+        bad = ~np.isfinite(vertices).all(axis=1)
+        if bad.any():
+            i = int(np.flatnonzero(bad)[0])
+            kind = "NaN" if np.isnan(vertices[i]).any() else "infinite"
+            part = f" (submesh {name!r}, its vertex {i})" if len(submeshes) > 1 else ""
+            more = f"; {int(bad.sum()) - 1} more such vertices" if bad.sum() > 1 else ""
+            raise ConfigError(f"{mesh_path}: vertex {base + i} (counting from 0){part} has a {kind} coordinate "
+                              f"{vertices[i].tolist()}{more}; fix or remove it")
+        base += len(vertices)
 
 
 def _consistent_winding(vertices, faces, mesh_path):

@@ -22,14 +22,15 @@ _stack = contextlib.ExitStack()
 
 
 @contextlib.contextmanager
-def _shared_client(workers=0, scheduler=None):
+def _shared_client(workers=0, scheduler=None, **options):
     if scheduler:
-        with cluster_module.open_client(workers, scheduler) as client:
+        with cluster_module.open_client(workers, scheduler, **options) as client:
             yield client
         return
+    cluster_module.check_workers(workers, "workers")
     if "address" not in _shared:
         _shared["address"] = _stack.enter_context(cluster_module.local_cluster(2)).scheduler_address
-    with cluster_module.open_client(0, _shared["address"]) as client:
+    with cluster_module.open_client(0, _shared["address"], **options) as client:
         yield client
 
 

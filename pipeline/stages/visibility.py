@@ -159,7 +159,8 @@ def visibility_stage(config: JobConfig, job: JobDir, vox: Voxels, client, verbos
         if done:
             say(f"visibility   resuming: {len(done)}/{plan.total} shards already done, {len(todo)} to trace", verbose)
         say(f"{method.summary(plan, spec, vox, offsets)} on {len(client.scheduler_info()['workers'])} workers", verbose)
-        run_shards(client, job, method, key, todo, len(done), plan.total, verbose)
+        run_shards(client, job, method, key, todo, len(done), plan.total, verbose,
+                   worker_wait=config.cluster.worker_wait)
     layout, back = method.open(job, vox, plan)
     return Visibility(key, method.name, offsets, solid, not todo, plan.total, len(todo),
                       _buried(job, vox, offsets, solid, back), layout)
@@ -172,9 +173,13 @@ def _buried(job, vox, offsets, solid, back):
     return buried
 
 
-def run_shards(client, job, method, key, todo, n_done, total, verbose=True):
-    """Submit ``todo`` ``[(shard, args)]`` as dask tasks of :func:`shard_task`; wait for all, with progress."""
-    from distributed import as_completed
+def run_shards(client, job, method, key, todo, n_done, total, verbose=True, worker_wait=60.0):
+    """Submit ``todo`` ``[(shard, args)]`` as dask tasks of :func:`shard_task`; wait for all, with progress.
+
+    A cluster left without workers for ``worker_wait`` seconds fails the job
+    with the resume command (``pipeline.cluster.completed``).
+    """
+    from pipeline.cluster import completed
 
     store = str(job.store_path)
     markers = str(job.shard_marker_dir(key))
@@ -186,7 +191,7 @@ def run_shards(client, job, method, key, todo, n_done, total, verbose=True):
                       key=f"{method.task_name}-{key[:8]}-{s}")
         for s, args in todo
     ]
-    for fut in as_completed(futures):
+    for fut in completed(client, futures, worker_wait=worker_wait, resume_hint=f"radiosity resume {job.root}"):
         fut.result()  # re-raises a worker's error here
         n_done += 1
         bar.update(1)
