@@ -104,7 +104,9 @@ def _version() -> str:
 @click.version_option(_version(), "--version", prog_name="radiosity", message="%(prog)s %(version)s")
 def main(debug):
     """Discrete radiosity (Malgouyres): voxel-space global illumination, out of core on dask."""
-    if not (debug or _debug()):
+    if debug:
+        os.environ["RADIOSITY_DEBUG"] = "1"  # for the LocalCluster's workers (pipeline.worker_setup)
+    if not _debug():
         warnings.showwarning = _show_warning
 
 

@@ -90,7 +90,8 @@ def disk_full(err: OSError, root: Path, needed_bytes: int | None = None) -> Disk
         pass
     used = _tree_bytes(Path(root))
     if needed_bytes:
-        parts.append(f"the job needs about {format_bytes(needed_bytes)} at most, {format_bytes(used)} written so far")
+        parts.append(f"{format_bytes(used)} written so far; the visibility store needs up to "
+                     f"{format_bytes(needed_bytes)} (before compression)")
     else:
         parts.append(f"{format_bytes(used)} written so far")
     return DiskFullError("; ".join(parts) + f"; free some space, then `radiosity resume {root}` continues")

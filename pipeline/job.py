@@ -68,18 +68,26 @@ def run(config: JobConfig | str | Path, out, *, scheduler: str | None = None, wo
         atomic_write_bytes(job.config_path, dump_config(config).encode())
         result = JobResult(job_dir=job.root, images=[])
         t = {}
-        job.set_status(stage="cluster", finished=False, failed=False, error=None)
+        job.set_status(stage="voxelize", finished=False, failed=False, error=None)
 
         with contextlib.ExitStack() as cluster:
-            # the cluster first: a bad or unreachable scheduler fails the job
-            # in seconds, before the voxelization's minutes
-            t0 = time.perf_counter()
-            client = cluster.enter_context(open_client(
-                workers if workers is not None else config.cluster.workers, scheduler or config.cluster.scheduler,
-                connect_timeout=config.cluster.connect_timeout,
-                security=security_for(config.cluster.tls_ca_file, config.cluster.tls_cert, config.cluster.tls_key),
-            ))
-            t["cluster_start"] = time.perf_counter() - t0
+            address = scheduler or config.cluster.scheduler
+
+            def start_cluster():
+                t0 = time.perf_counter()
+                client = cluster.enter_context(open_client(
+                    workers if workers is not None else config.cluster.workers, address,
+                    connect_timeout=config.cluster.connect_timeout,
+                    security=security_for(config.cluster.tls_ca_file, config.cluster.tls_cert, config.cluster.tls_key),
+                ))
+                t["cluster_start"] = time.perf_counter() - t0
+                return client
+
+            # an existing scheduler is reached first: a bad or unreachable
+            # address fails the job in seconds, before the voxelization's
+            # minutes; a LocalCluster starts after it, so that a bad mesh
+            # fails without waiting for worker processes
+            client = start_cluster() if address else None
 
             t0 = time.perf_counter()
             job.set_status(stage="voxelize")
@@ -89,6 +97,7 @@ def run(config: JobConfig | str | Path, out, *, scheduler: str | None = None, wo
             _warn_if_dark(config, vox)
             sizes["visibility"] = _visibility_bytes(vox.n, config.visibility.radius)
 
+            client = client or start_cluster()
             t0 = time.perf_counter()
             vis = visibility_stage(config, job, vox, client, verbose)
             t["visibility"] = time.perf_counter() - t0
