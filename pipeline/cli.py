@@ -102,12 +102,16 @@ def _version() -> str:
 @click.option("--debug", is_flag=True, envvar="RADIOSITY_DEBUG",
               help="on an error, print the traceback as well as the one-line message (or RADIOSITY_DEBUG=1)")
 @click.version_option(_version(), "--version", prog_name="radiosity", message="%(prog)s %(version)s")
-def main(debug):
+@click.pass_context
+def main(ctx, debug):
     """Discrete radiosity (Malgouyres): voxel-space global illumination, out of core on dask."""
-    if debug:
+    if debug and "RADIOSITY_DEBUG" not in os.environ:
         os.environ["RADIOSITY_DEBUG"] = "1"  # for the LocalCluster's workers (pipeline.worker_setup)
+        ctx.call_on_close(lambda: os.environ.pop("RADIOSITY_DEBUG", None))
     if not _debug():
+        shown = warnings.showwarning
         warnings.showwarning = _show_warning
+        ctx.call_on_close(lambda: setattr(warnings, "showwarning", shown))
 
 
 @main.command()

@@ -54,10 +54,14 @@ def security_for(tls_ca_file=None, tls_cert=None, tls_key=None):
     from distributed.security import Security
 
     kwargs = {"tls_ca_file": tls_ca_file, "tls_client_cert": tls_cert, "tls_client_key": tls_key}
+    given = {k: str(v) for k, v in kwargs.items() if v}
     try:
-        return Security(require_encryption=True, **{k: str(v) for k, v in kwargs.items() if v})
+        security = Security(require_encryption=True, **given)
+        security.get_connection_args("client")  # loads the files now, not at the first connect
     except (OSError, ValueError) as err:  # ssl.SSLError is an OSError
-        raise UserError(f"[cluster] tls_ca_file / tls_cert / tls_key: cannot load: {err}") from None
+        files = ", ".join(given.values())
+        raise UserError(f"[cluster] tls_ca_file / tls_cert / tls_key ({files}): cannot load: {err}") from None
+    return security
 
 
 def parse_scheduler(address: str) -> tuple[str, str, int | None]:
@@ -83,14 +87,18 @@ def parse_scheduler(address: str) -> tuple[str, str, int | None]:
     return scheme, host, int(port)
 
 
-def _probe(address, host, port, timeout):
-    # a plain TCP connect first: an unknown host or a closed port is told in
-    # the user's words, and no half-started Client is left to complain on exit
+def _probe(address, host, port, timeout, plain=True):
+    # the host resolved and, for tcp, a plain connect first: an unknown host
+    # or a closed port is told in the user's words, and no half-started
+    # Client is left to complain on exit.  Not for tls: a connection without
+    # a handshake makes the scheduler log a failed one.
     deadline = time.monotonic() + timeout
     try:
         infos = socket.getaddrinfo(host, port, type=socket.SOCK_STREAM)
     except socket.gaierror as err:
         raise UserError(f"scheduler {address}: cannot resolve host {host!r}: {err.strerror}") from None
+    if not plain:
+        return
     last = None
     while True:
         for family, kind, proto, _, sockaddr in infos:
@@ -119,7 +127,7 @@ def connect(address: str, *, timeout: float = 5.0, security=None) -> Client:
     if scheme == "tls" and security is None:
         raise UserError(f"scheduler {address}: a tls:// scheduler needs [cluster] tls_ca_file, tls_cert and tls_key")
     if port is not None:
-        _probe(address, host, port, timeout)
+        _probe(address, host, port, timeout, plain=scheme == "tcp")
     try:
         return Client(address, timeout=f"{timeout}s", security=security)
     except (OSError, TimeoutError, ValueError, TypeError) as err:
