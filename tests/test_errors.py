@@ -286,11 +286,8 @@ def test_cli_bad_inputs_in_subprocesses(tmp_path):
     cases.append((("run", path, "--out", tmp_path / "j1"), "not UTF-8"))
     nan = triangle_config(tmp_path, "v 0 0 0\nv nan 0 0\nv 0 1 0\n", name="nan-")
     cases.append((("run", nan, "--out", tmp_path / "j2"), "vertex 1 (counting from 0) has a NaN coordinate"))
-    good = triangle_config(tmp_path)
-    (tmp_path / "file").write_text("")
-    cases.append((("run", good, "--out", tmp_path / "file" / "job"), "cannot use as the job directory"))
-    cases.append((("run", good, "--out", tmp_path / "j3", "--workers", "-1"), "--workers: must be >= 1"))
-    cases.append((("run", good, "--out", tmp_path / "j4", "--scheduler", "tcp://127.0.0.1:1"),
+    # (the other cases run in-process in the fast tier, through the same code)
+    cases.append((("run", triangle_config(tmp_path), "--out", tmp_path / "j4", "--scheduler", "tcp://127.0.0.1:1"),
                   "cannot connect to the dask scheduler at tcp://127.0.0.1:1"))
     for args, words in cases:
         assert_one_line(*radiosity(*args), words)
@@ -347,20 +344,43 @@ main(sys.argv[1:], prog_name="radiosity")
 """
 
 
-@pytest.mark.slow
-def test_disk_full_then_resume(tmp_path):
+def light_over_floor(tmp_path, resolution=12, radius=4):
+    """A config: a light over a floor, small enough to run in seconds."""
     from reference.scenes import quad
 
-    # a full disk met in the driver (the propagation's checkpoint): simulated, as it runs anywhere
     light = quad(tmp_path / "light.obj", [[-1, 2, -1], [1, 2, -1], [1, 2, 1], [-1, 2, 1]])
     floor = quad(tmp_path / "floor.obj", [[-4, 0, -4], [-4, 0, 4], [4, 0, 4], [4, 0, -4]])
     path = tmp_path / "job.toml"
     path.write_text(f'[[objects]]\nmesh = "{light}"\nmaterial = "light"\n[[objects]]\nmesh = "{floor}"\n'
                     'material = "floor"\n[materials.light]\nreflectance = [0.0, 0.0, 0.0]\nexitance = [10.0, 10.0, 10.0]\n'
-                    "[materials.floor]\nreflectance = [0.5, 0.5, 0.5]\n[voxelization]\nresolution = 12\n"
-                    "[visibility]\nradius = 4\n[cluster]\nworkers = 1\n")
-    job = tmp_path / "job"
-    proc = subprocess.run([sys.executable, "-c", DISK_FULL_DRIVER, "run", str(path), "--out", str(job)],
+                    f"[materials.floor]\nreflectance = [0.5, 0.5, 0.5]\n[voxelization]\nresolution = {resolution}\n"
+                    f"[visibility]\nradius = {radius}\nshard_voxels = 256\nchunk_voxels = 256\n[cluster]\nworkers = 1\n")
+    return path
+
+
+@pytest.mark.slow
+def test_disk_full_on_a_tiny_file_system_then_resume(tmp_path):
+    # a real full disk: a tmpfs of 64 kB, met by the voxelization or a worker's chunks
+    disk = tmp_path / "disk"
+    if not _mount_tmpfs(disk, "size=64k"):
+        pytest.skip("mounting a tmpfs needs root")
+    try:
+        path, job = light_over_floor(tmp_path, resolution=24, radius=6), disk / "job"
+        status, stderr = radiosity("run", path, "--out", job, "--quiet")
+        assert_one_line(status, stderr, ": disk full; ", "free on", f"`radiosity resume {job}` continues")
+        subprocess.run(["mount", "-o", "remount,size=64m", str(disk)], check=True)
+        status, stderr = radiosity("resume", job)
+        assert status == 0, stderr
+        assert json.loads((job / "state" / "status.json").read_text())["finished"]
+    finally:
+        subprocess.run(["umount", str(disk)], check=True)
+
+
+@pytest.mark.slow
+def test_disk_full_then_resume(tmp_path):
+    # a full disk met in the driver (the propagation's checkpoint): simulated, as it runs anywhere
+    path, job = light_over_floor(tmp_path), tmp_path / "job"
+    proc = subprocess.run([sys.executable, "-c", DISK_FULL_DRIVER, "run", str(path), "--out", str(job), "--quiet"],
                           capture_output=True, text=True, cwd=ROOT, timeout=300)
     assert_one_line(proc.returncode, proc.stderr, "checkpoint-000001.npz: disk full", "free on",
                     "the visibility store needs up to", f"`radiosity resume {job}` continues")
