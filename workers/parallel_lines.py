@@ -369,49 +369,50 @@ def _resolve(x, forward, v0, v1, v2, link, ijk, nq, crease, nb_start, nb_ids, A,
         e2 = (a + c - 1 - r2) * nC if nC > 0 else -r2 * nC
         beyond = 2 * (e1 + e2 - vn) > -threshold * a
         walk = beyond or 2 * (depth + e2) > -threshold * a
-    if not walk:
-        return _chase(x, y, v0, v1, v2, n0, n1, n2, x0, x1, x2, x0, x1, x2, link, ijk, nq)
-    g = 1 if forward else -1
-    searched = False
-    a0, a1, a2 = x0, x1, x2  # the last voxel of x's own surface passed (workers.lines.into_solid)
-    dA = 0
-    dB = 0
-    dC = 0
-    pA = 0
-    pB = 0
-    pC = 0
-    yA, yB, yC = _frame_offset(y, ijk, x0, x1, x2, A, B, C, sB, sC)
-    while True:
-        code = _next_code(r1, r2, a, b, c, forward)
-        r1, r2 = _move_rem(code, forward, r1, r2, a, b, c)
-        if code == 0:
-            dC += g
-        elif code == 1:
-            dB += g
-        elif code == 2:
-            dB += g
-            dC -= g
-        else:
-            if not beyond:
-                break  # out of the first slab: no cell from here on is behind
-            dA += g
-        if abs(dA - pA) > 1 or abs(dB - pB) > 1 or abs(dC - pC) > 1:
-            break
-        if y >= 0 and dA == yA and dB == yB and dC == yC:
-            if not own_surface(y, v0, v1, v2, n0, n1, n2, x0, x1, x2, ijk, nq):
-                return _seen(x, y, v0, v1, v2, a0, a1, a2, ijk, nq)
-            iy = index(y)
-            a0, a1, a2 = np.int64(ijk[iy, 0]), np.int64(ijk[iy, 1]), np.int64(ijk[iy, 2])
-            y = link[iy]
-            yA, yB, yC = _frame_offset(y, ijk, x0, x1, x2, A, B, C, sB, sC)
-            pA = dA
-            pB = dB
-            pC = dC
-        elif not searched and 2 * (dA * nA + dB * nB + dC * nC) < threshold:
-            searched = True
-            blocker = _facing_neighbour(x, v0, v1, v2, nb_start, nb_ids, nq)
-            if blocker >= 0:
-                return blocker
+    # the last voxel of x's own surface passed (workers.lines.into_solid)
+    a0, a1, a2 = x0, x1, x2
+    # one _chase call site: it is inlined, and each copy adds to the compile time
+    if walk:
+        g = 1 if forward else -1
+        searched = False
+        dA = 0
+        dB = 0
+        dC = 0
+        pA = 0
+        pB = 0
+        pC = 0
+        yA, yB, yC = _frame_offset(y, ijk, x0, x1, x2, A, B, C, sB, sC)
+        while True:
+            code = _next_code(r1, r2, a, b, c, forward)
+            r1, r2 = _move_rem(code, forward, r1, r2, a, b, c)
+            if code == 0:
+                dC += g
+            elif code == 1:
+                dB += g
+            elif code == 2:
+                dB += g
+                dC -= g
+            else:
+                if not beyond:
+                    break  # out of the first slab: no cell from here on is behind
+                dA += g
+            if abs(dA - pA) > 1 or abs(dB - pB) > 1 or abs(dC - pC) > 1:
+                break
+            if y >= 0 and dA == yA and dB == yB and dC == yC:
+                if not own_surface(y, v0, v1, v2, n0, n1, n2, x0, x1, x2, ijk, nq):
+                    return _seen(x, y, v0, v1, v2, a0, a1, a2, ijk, nq)
+                iy = index(y)
+                a0, a1, a2 = np.int64(ijk[iy, 0]), np.int64(ijk[iy, 1]), np.int64(ijk[iy, 2])
+                y = link[iy]
+                yA, yB, yC = _frame_offset(y, ijk, x0, x1, x2, A, B, C, sB, sC)
+                pA = dA
+                pB = dB
+                pC = dC
+            elif not searched and 2 * (dA * nA + dB * nB + dC * nC) < threshold:
+                searched = True
+                blocker = _facing_neighbour(x, v0, v1, v2, nb_start, nb_ids, nq)
+                if blocker >= 0:
+                    return blocker
     return _chase(x, y, v0, v1, v2, n0, n1, n2, x0, x1, x2, a0, a1, a2, link, ijk, nq)
 
 
