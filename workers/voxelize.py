@@ -510,8 +510,10 @@ def voxelize(triangles, corner_normals, triangle_material, material_priority, di
     ValueError
         On malformed input, or a vertex clearly outside the grid.
     """
-    tri = np.ascontiguousarray(triangles, dtype=np.float64)
-    cn = np.ascontiguousarray(corner_normals, dtype=np.float64)
+    # writable copies where the caller's are read-only (trimesh's cached
+    # arrays): numba compiles a kernel again for read-only array types
+    tri = np.require(triangles, np.float64, ("C", "W"))
+    cn = np.require(corner_normals, np.float64, ("C", "W"))
     tmat = np.ascontiguousarray(triangle_material, dtype=np.int32)
     prio = np.ascontiguousarray(material_priority, dtype=np.int32)
     dims = np.asarray(dims, dtype=np.int64).reshape(-1)
