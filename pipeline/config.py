@@ -16,9 +16,12 @@ from __future__ import annotations
 import dataclasses
 import math
 import tomllib
+import unicodedata
 import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
+
+from pipeline import tomlwrite
 
 
 class ConfigError(ValueError):
@@ -231,7 +234,9 @@ KEYS: tuple[Key, ...] = (
     Key("[propagation]", "anderson", "integer", _P.anderson,
         "depth m of Anderson mixing of the last m + 1 sweeps, in place of the extrapolation; 0 is off",
         lo=0, hi=8),
-    Key("[[cameras]]", "name", "string", "camera0", "image file stem", shown='"camera0", "camera1", ...'),
+    Key("[[cameras]]", "name", "string", "camera0",
+        "stem of the camera's images `images/NAME.exr` and `.png`: a plain file stem (see File names below)",
+        shown='"camera0", "camera1", ...'),
     Key("[[cameras]]", "position", "vector", REQUIRED, "world coordinates of the pinhole"),
     Key("[[cameras]]", "look_at", "vector", REQUIRED, "world point the camera looks at; not its position"),
     Key("[[cameras]]", "up", "vector", _C.up, "world up; not parallel to the viewing direction"),
@@ -245,6 +250,60 @@ KEYS: tuple[Key, ...] = (
 )
 
 _KEY = {(k.section, k.key): k for k in KEYS}
+
+
+# ----------------------------------------------------------------------------
+# names that become files
+
+STEM_MAX_CHARS = 100
+"""The longest file stem in characters (and :data:`STEM_MAX_BYTES` in UTF-8)."""
+STEM_MAX_BYTES = 200
+"""A stem's UTF-8 bytes at most: file names stop at 255 bytes, and the writers add ``.exr`` and a temporary suffix."""
+STEM_PUNCTUATION = "_-.+ "
+"""The characters a file stem may hold besides letters and digits."""
+_RESERVED_STEMS = {"CON", "PRN", "AUX", "NUL", *(f"COM{i}" for i in range(1, 10)), *(f"LPT{i}" for i in range(1, 10))}
+
+
+def file_stem_problem(name: str) -> str | None:
+    """Why ``name`` is not a plain file stem, in a phrase; None if it is one.
+
+    A plain file stem names a file in the folder it is written to and no
+    other: 1 to :data:`STEM_MAX_CHARS` characters (at most
+    :data:`STEM_MAX_BYTES` bytes of UTF-8), each a letter or digit of any
+    script (``str.isalnum``) or one of ``_ - . +`` and space; not starting
+    with ``.``, ``-`` or a space, not ending with ``.`` or a space, no
+    ``..``, and not a name Windows reserves for a device (``CON``, ``NUL``,
+    ``COM1`` ...).  So no path separator, no NUL or other control character,
+    nothing hidden and nothing that climbs out of the folder.
+    """
+    shown = repr(name)
+    if not isinstance(name, str):
+        return f"must be a string, got {shown}"
+    if not name:
+        return "must not be empty"
+    if len(name) > STEM_MAX_CHARS or len(name.encode("utf-8", "surrogatepass")) > STEM_MAX_BYTES:
+        return f"must be at most {STEM_MAX_CHARS} characters and {STEM_MAX_BYTES} bytes of UTF-8, got {len(name)} characters"
+    bad = next((ch for ch in name if not (ch.isalnum() or ch in STEM_PUNCTUATION)), None)
+    if bad is not None:
+        return (f"must be a plain file stem (letters, digits, '_', '-', '.', '+', space): {bad!r} is not allowed, "
+                f"got {shown}")
+    if name[0] in ".- ":
+        return f"must not start with {name[0]!r} (a hidden file or an option), got {shown}"
+    if name[-1] in ". ":
+        return f"must not end with {name[-1]!r}, got {shown}"
+    if ".." in name:
+        return f"must not hold '..', got {shown}"
+    if name.split(".")[0].rstrip(" ").upper() in _RESERVED_STEMS:
+        return f"must not be a device name that Windows reserves, got {shown}"
+    return None
+
+
+def _same_file_name(a: str, b: str) -> bool:
+    # case-insensitive and normalizing file systems (macOS, Windows) see these as one file
+    def norm(s):
+        return unicodedata.normalize("NFC", s).casefold()
+
+    return norm(a) == norm(b)
 _DECLARED = object()  # Reader.read: take the declared default
 
 
@@ -275,7 +334,8 @@ class _Reader:
         self.known = sorted(k.key for k in KEYS if k.section == section)
 
     def fail(self, key, message):
-        raise ConfigError(f"{self.source}: {self.where} {key}: {message}")
+        # the key as TOML writes it: a crafted key (a newline, a quote) stays one line
+        raise ConfigError(f"{self.source}: {self.where} {tomlwrite.key(key)}: {message}")
 
     def read(self, key, default=_DECLARED):
         """The value of a declared key, checked against its kind and bounds.
@@ -358,7 +418,7 @@ def load_config(path) -> JobConfig:
     """Read a TOML job config; mesh paths are resolved relative to the file."""
     source = Path(path).resolve()
     try:
-        text = source.read_text()
+        text = source.read_text(encoding="utf-8")
     except OSError as err:
         raise ConfigError(f"{source}: cannot read config: {err.strerror}") from None
     try:
@@ -380,7 +440,7 @@ def parse_config(raw: dict, source: Path) -> JobConfig:
     if not isinstance(mats_raw, dict):
         raise ConfigError(f"{source}: [materials]: must be a table of [materials.NAME] tables")
     for name, table in mats_raw.items():
-        r = _Reader(source, "[materials.NAME]", table, where=f"[materials.{name}]")
+        r = _Reader(source, "[materials.NAME]", table, where=f"[materials.{tomlwrite.key(name)}]")
         materials[name] = MaterialSpec(name=name, reflectance=r.read("reflectance"), exitance=r.read("exitance"))
         r.done()
 
@@ -398,14 +458,15 @@ def parse_config(raw: dict, source: Path) -> JobConfig:
             r.fail("mesh", f"file not found: {mesh}")
         material = r.read("material")
         if material is not None and material not in materials:
-            r.fail("material", f"no [materials.{material}] table (defined: {', '.join(sorted(materials)) or 'none'})")
+            r.fail("material", f"no [materials.{tomlwrite.key(material)}] table "
+                               f"(defined: {', '.join(map(tomlwrite.key, sorted(materials))) or 'none'})")
         r.done()
         objects.append(ObjectSpec(mesh=mesh.resolve(), material=material))
     unused = sorted(set(materials) - {o.material for o in objects})
     if unused:
         # a table no object names changes nothing: MTL materials are not overridden by name
         warnings.warn(
-            f"{source}: {', '.join(f'[materials.{m}]' for m in unused)} not used: an object takes a [materials.NAME] "
+            f"{source}: {', '.join(f'[materials.{tomlwrite.key(m)}]' for m in unused)} not used: an object takes a [materials.NAME] "
             f"table only where its material key names it, and otherwise keeps its mesh's own MTL Kd / Ke",
             stacklevel=2,
         )
@@ -469,8 +530,11 @@ def parse_config(raw: dict, source: Path) -> JobConfig:
         cross = (fwd[1] * cam.up[2] - fwd[2] * cam.up[1], fwd[2] * cam.up[0] - fwd[0] * cam.up[2], fwd[0] * cam.up[1] - fwd[1] * cam.up[0])
         if math.hypot(*cross) == 0.0:
             r.fail("up", "must not be parallel to the viewing direction")
-        if any(c.name == cam.name for c in cameras):
-            r.fail("name", f"duplicate camera name {cam.name!r}")
+        problem = file_stem_problem(cam.name)
+        if problem:
+            r.fail("name", problem)
+        if any(_same_file_name(c.name, cam.name) for c in cameras):
+            r.fail("name", f"duplicate camera name {cam.name!r} (names are image file names, told apart without case)")
         r.done()
         cameras.append(cam)
 
@@ -491,52 +555,63 @@ def parse_config(raw: dict, source: Path) -> JobConfig:
     )
 
 
-def dump_config(config: JobConfig) -> str:
-    """The resolved config as TOML (absolute mesh paths), written into the job directory."""
+def config_document(config: JobConfig) -> dict:
+    """The resolved config as the TOML document :func:`parse_config` reads back to ``config``.
+
+    Every value is written, defaults included, with absolute mesh paths;
+    keys that are not set (an object's ``material``, ``[cluster]
+    scheduler``) are left out.
+    """
 
     def vec(v):
-        return "[" + ", ".join(repr(float(c)) for c in v) + "]"
+        return [float(c) for c in v]
 
-    out = [f"# resolved from {config.source}", ""]
-    for obj in config.objects:
-        out += ["[[objects]]", f"mesh = {str(obj.mesh)!r}".replace("'", '"')]
-        if obj.material is not None:
-            out.append(f'material = "{obj.material}"')
-        out.append("")
-    for name, m in config.materials.items():
-        out += [f'[materials."{name}"]', f"reflectance = {vec(m.reflectance)}", f"exitance = {vec(m.exitance)}", ""]
-    out += ["[scene]", f"background = {vec(config.scene.background)}", ""]
-    out += ["[voxelization]", f"resolution = {config.voxelization.resolution}", ""]
-    v = config.visibility
-    out += [
-        "[visibility]", f"radius = {v.radius!r}", f'method = "{v.method}"', f"shard_voxels = {v.shard_voxels}",
-        f"chunk_voxels = {v.chunk_voxels}", f"pairs_per_shard = {v.pairs_per_shard}", f"chunk_entries = {v.chunk_entries}", "",
-    ]
-    p = config.propagation
-    out += [
-        "[propagation]",
-        f'method = "{p.method}"',
-        f"max_iterations = {p.max_iterations}",
-        f"tolerance = {p.tolerance!r}",
-        f"normalize_weights = {'true' if p.normalize_weights else 'false'}",
-        f'direction_weights = "{p.direction_weights}"',
-        f"extrapolate = {'true' if p.extrapolate else 'false'}",
-        f"anderson = {p.anderson}",
-        "",
-    ]
-    for c in config.cameras:
-        out += [
-            "[[cameras]]",
-            f'name = "{c.name}"',
-            f"position = {vec(c.position)}",
-            f"look_at = {vec(c.look_at)}",
-            f"up = {vec(c.up)}",
-            f"fov = {c.fov!r}",
-            f"width = {c.width}",
-            f"height = {c.height}",
-            "",
-        ]
-    out += ["[cluster]", f"workers = {config.cluster.workers}"]
-    if config.cluster.scheduler:
-        out.append(f'scheduler = "{config.cluster.scheduler}"')
-    return "\n".join(out) + "\n"
+    v, p, c = config.visibility, config.propagation, config.cluster
+    return {
+        "objects": [
+            {"mesh": str(o.mesh), **({} if o.material is None else {"material": o.material})} for o in config.objects
+        ],
+        "materials": {name: {"reflectance": vec(m.reflectance), "exitance": vec(m.exitance)}
+                      for name, m in config.materials.items()},
+        "scene": {"background": vec(config.scene.background)},
+        "voxelization": {"resolution": config.voxelization.resolution},
+        "visibility": {
+            "radius": float(v.radius), "method": v.method, "shard_voxels": v.shard_voxels,
+            "chunk_voxels": v.chunk_voxels, "pairs_per_shard": v.pairs_per_shard, "chunk_entries": v.chunk_entries,
+        },
+        "propagation": {
+            "method": p.method, "max_iterations": p.max_iterations, "tolerance": float(p.tolerance),
+            "normalize_weights": p.normalize_weights, "direction_weights": p.direction_weights,
+            "extrapolate": p.extrapolate, "anderson": p.anderson,
+        },
+        "cameras": [
+            {"name": cam.name, "position": vec(cam.position), "look_at": vec(cam.look_at), "up": vec(cam.up),
+             "fov": float(cam.fov), "width": cam.width, "height": cam.height}
+            for cam in config.cameras
+        ],
+        "cluster": {"workers": c.workers, **({} if c.scheduler is None else {"scheduler": c.scheduler})},
+    }
+
+
+def dump_config(config: JobConfig) -> str:
+    """The resolved config as TOML, written into the job directory; ``load_config`` reads it back to ``config``.
+
+    Written by :mod:`pipeline.tomlwrite`, so any string (quotes, backslashes,
+    newlines, brackets, any Unicode) round-trips.  A config built in Python
+    passes the file-stem check of its camera names here, before a job writes
+    anything with them.
+
+    Raises
+    ------
+    ConfigError
+        A camera name is not a plain file stem (:func:`file_stem_problem`),
+        or a value has no TOML form (a path that is not valid Unicode).
+    """
+    for n, cam in enumerate(config.cameras):
+        problem = file_stem_problem(cam.name)
+        if problem:
+            raise ConfigError(f"{config.source}: [[cameras]] #{n + 1} name: {problem}")
+    try:
+        return tomlwrite.dumps(config_document(config), header="resolved from " + tomlwrite.string(str(config.source)))
+    except (TypeError, ValueError) as err:
+        raise ConfigError(f"{config.source}: cannot write the resolved config: {err}") from None

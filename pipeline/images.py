@@ -21,6 +21,30 @@ import OpenEXR
 _HALF_MAX = 65504.0
 
 
+def path_inside(root, *parts) -> Path:
+    """``root / parts``, refused unless it is a file inside ``root`` once links and ``..`` are resolved.
+
+    The guard where a job builds an output path from a name it was given
+    (a camera's): the config refuses names that are not plain file stems
+    (``pipeline.config.file_stem_problem``); this refuses any path that
+    would still land outside the job directory, through a name built in
+    Python or a link planted in the job directory.
+
+    Raises
+    ------
+    pipeline.errors.UserError
+        Naming the path, when it resolves outside ``root`` or to ``root`` itself.
+    """
+    from pipeline.errors import UserError
+
+    root = Path(root).resolve()
+    path = root.joinpath(*parts)
+    resolved = path.resolve()
+    if resolved == root or not resolved.is_relative_to(root):
+        raise UserError(f"{path}: refusing to write outside the job directory {root} (resolves to {resolved})")
+    return path
+
+
 @contextlib.contextmanager
 def _atomic_path(path):
     """Yield a temporary path next to ``path``; move it onto ``path`` on success."""

@@ -17,22 +17,23 @@ from workers.bundles import Octree
 
 def render_stage(config: JobConfig, job: JobDir, vox: Voxels, b: np.ndarray, verbose=True):
     """Render every camera of the config from ``b (N, 3)`` W/m^2; returns ``[(exr path, png path)]``."""
-    from pipeline.images import tonemap, write_exr, write_png
+    from pipeline.images import path_inside, tonemap, write_exr, write_png
     from workers.render import camera_rays, render
 
     jit.set_threads(os.cpu_count())
     radiance = (b / np.pi).astype(np.float32)
     background = np.asarray(config.scene.background, np.float64) / np.pi
+    # every output path checked before the first camera renders
+    outputs = [(path_inside(job.root, job.images.name, f"{cam.name}.exr"),
+                path_inside(job.root, job.images.name, f"{cam.name}.png")) for cam in config.cameras]
     paths = []
-    for cam in config.cameras:
+    for cam, (exr, png) in zip(config.cameras, outputs):
         t0 = time.perf_counter()
         origin, dirs = camera_rays(cam.position, cam.look_at, cam.up, cam.fov, cam.width, cam.height)
         img = render(
             Octree(vox.children, vox.depth, np.array(vox.grid.dims, np.int64)), np.array(vox.grid.origin), vox.grid.h,
             radiance, vox.normal, origin, dirs, background,
         )
-        exr = job.images / f"{cam.name}.exr"
-        png = job.images / f"{cam.name}.png"
         write_exr(exr, img)
         write_png(png, tonemap(img))
         paths.append((exr, png))
