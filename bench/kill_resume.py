@@ -5,7 +5,8 @@ with Gauss-Seidel, parallel lines with Jacobi, parallel lines with Anderson
 mixing) it first runs the job to completion as ``python -m pipeline.cli run
 CONFIG --out JOBDIR`` for the reference B (``radiosity/B``), watching
 ``state/status.json`` to time its stages (voxelize with the cluster's start,
-visibility, propagate, render).  Then, ``--trials`` times (case and target
+visibility, propagate, render; each lasts until the next begins, render
+until ``done``).  Then, ``--trials`` times (case and target
 stage taken in turn, so every pair comes up), it starts the same command in
 a fresh job directory, waits for the target stage to begin, waits a random
 fraction of that stage's reference duration (seeded RNG), sends SIGKILL to
@@ -145,10 +146,11 @@ def run_reference(config: Path, job: Path, log: Path) -> dict:
     end = time.perf_counter() - t0
     if proc.returncode != 0:
         raise RuntimeError(f"reference run of {config} failed with status {proc.returncode} (log {log})")
-    starts = [seen.get(s) for s in STAGES] + [end]
+    # render ends at "done", not at the exit, so that its moments fall in the render
+    starts = [seen.get(s) for s in STAGES] + [seen.get("done"), end]
     durations = {}
     for i, s in enumerate(STAGES):
-        nxt = next((t for t in starts[i + 1:] if t is not None), end)
+        nxt = next(t for t in starts[i + 1:] if t is not None)
         durations[s] = max(nxt - starts[i], POLL_S) if starts[i] is not None else POLL_S
     return {"durations": durations, "total": end}
 
