@@ -197,6 +197,22 @@ def test_mesh_path_with_quotes_resumes(tmp_path):
     assert again.replace(source=config.source) == config and str(again.objects[0].mesh) == mesh
 
 
+def test_cli_refuses_a_bad_camera_name_in_one_line(tmp_path, meshdir):
+    from click.testing import CliRunner
+
+    from pipeline import cli
+
+    path = tmp_path / "job.toml"
+    path.write_text(tomlwrite.dumps({"objects": [{"mesh": mesh_file(meshdir, "m.obj"), "material": "m"}],
+                                     "materials": {"m": {"reflectance": [0.5, 0.5, 0.5]}},
+                                     "cameras": [{"name": "../../x", "position": [0, 0, -5], "look_at": [0, 0, 0]}]}))
+    result = CliRunner().invoke(cli.main, ["run", str(path), "--out", str(tmp_path / "job")])
+    assert result.exit_code != 0 and "Traceback" not in result.output
+    (line,) = [line for line in result.output.splitlines() if "[[cameras]]" in line]
+    assert "[[cameras]] #1 name: " in line and "'../../x'" in line
+    assert not (tmp_path / "job").exists() and not (tmp_path.parent / "x.exr").exists()
+
+
 # ----------------------------------------------------------------------------
 # nothing outside the job directory
 
