@@ -14,9 +14,10 @@ the command's whole process group (the driver and its dask workers), waits
 until no process of the group is left, runs ``python -m pipeline.cli resume
 JOBDIR`` and compares its ``radiosity/B`` with the reference by
 ``np.array_equal``.  The stage killed is what ``state/status.json`` says
-after the kill (with the shards done or the sweep reached), not the target:
-a stage can end before its moment comes.  A job that finished before the
-kill is drawn again (at most three times) and counted apart.
+after the kill (with the shard markers on disk or the sweep reached), not
+the target: a stage can end before its moment comes.  A job that finished
+before its kill (the machine ran faster than for the reference) is started
+again with half the delay, at most four times, and counted apart.
 
     python -m bench.kill_resume [--trials 20] [--seed 0] [--resolution 24] [--radius 8] [--no-write]
 """
@@ -47,6 +48,7 @@ CORNELL_OBJ = ROOT / "configs" / "cornell_box" / "cornell_box.obj"
 STAGES = ("voxelize", "visibility", "propagate", "render")
 POLL_S = 0.005
 JOB_TIMEOUT_S = 600
+ATTEMPTS = 4  # starts of one trial whose job may finish before its kill
 
 
 @dataclass(frozen=True)
@@ -180,7 +182,7 @@ def kill_once(config: Path, job: Path, log: Path, stage: str, delay: float) -> d
     if group_alive(proc.pid):
         raise RuntimeError(f"processes of group {proc.pid} outlived SIGKILL by 30 s")
     info = status(job)
-    return {"stage": info.get("stage", "(no status)"), "shards_done": info.get("shards_done"),
+    return {"stage": info.get("stage", "(no status)"), "markers": len(list(job.glob("state/visibility/*/*.done"))),
             "shards_total": info.get("shards_total"), "iteration": info.get("iteration"),
             "config_written": (job / "config.toml").is_file()}
 
@@ -217,19 +219,22 @@ def main(trials, seed, resolution, radius, no_write):
             n = trial % len(CASES)
             stage = STAGES[trial % len(STAGES)]
             config, reference, timing = refs[n]
-            for attempt in range(3):
+            delay = rng.uniform(0.0, timing["durations"][stage])
+            for attempt in range(ATTEMPTS):
                 job = tmp / f"trial{trial}-{attempt}"
-                delay = rng.uniform(0.0, timing["durations"][stage])
                 info = kill_once(config, job, log, stage, delay)
                 if info is not None:
                     break
+                # the machine ran faster than during the reference: the same stage, sooner
                 finished_first += 1
+                delay /= 2
             if info is None:
-                say(f"| {trial + 1} | {CASES[n].label} | {stage} | {delay:.2f} | (finished before the kill, 3 times) | | | |")
+                say(f"| {trial + 1} | {CASES[n].label} | {stage} | {delay:.2f} | (finished before the kill, "
+                    f"{ATTEMPTS} times) | | | |")
                 continue
             progress = ""
             if info["stage"] == "visibility":
-                progress = f"{info['shards_done']}/{info['shards_total']} shards"
+                progress = f"{info['markers']}/{info['shards_total']} shards marked done"
             elif info["stage"] == "propagate" and info["iteration"] is not None:
                 progress = f"after sweep {info['iteration']}"
             t0 = time.perf_counter()

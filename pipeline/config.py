@@ -304,6 +304,8 @@ def _same_file_name(a: str, b: str) -> bool:
         return unicodedata.normalize("NFC", s).casefold()
 
     return norm(a) == norm(b)
+
+
 _DECLARED = object()  # Reader.read: take the declared default
 
 
@@ -604,11 +606,13 @@ def dump_config(config: JobConfig) -> str:
     Raises
     ------
     ConfigError
-        A camera name is not a plain file stem (:func:`file_stem_problem`),
-        or a value has no TOML form (a path that is not valid Unicode).
+        A camera name is not a plain file stem (:func:`file_stem_problem`) or
+        repeats another (without case), or a value has no TOML form (a path that is not valid Unicode).
     """
     for n, cam in enumerate(config.cameras):
         problem = file_stem_problem(cam.name)
+        if not problem and any(_same_file_name(c.name, cam.name) for c in config.cameras[:n]):
+            problem = f"duplicate camera name {cam.name!r} (names are image file names, told apart without case)"
         if problem:
             raise ConfigError(f"{config.source}: [[cameras]] #{n + 1} name: {problem}")
     try:

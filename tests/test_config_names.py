@@ -239,6 +239,9 @@ def test_python_built_bad_names_refused_before_writing(tmp_path, meshdir):
         bad = config.replace(cameras=(CameraSpec(name=name, position=(0, 0, -5), look_at=(0, 0, 0)),))
         with pytest.raises(ConfigError, match=r"\[\[cameras\]\] #1 name: "):
             dump_config(bad)
+    twins = config.replace(cameras=tuple(CameraSpec(name=n, position=(0, 0, -5), look_at=(0, 0, 0)) for n in ("A", "a")))
+    with pytest.raises(ConfigError, match=r"\[\[cameras\]\] #2 name: duplicate camera name 'a'"):
+        dump_config(twins)
     for name in ["../../x", "/abs/path", "../../job2/x"]:
         # the render's own guard, for a caller that skips the dump
         bad = config.replace(cameras=(CameraSpec(name=name, position=(0, 0, -5), look_at=(0, 0, 0)),))
