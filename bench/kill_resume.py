@@ -9,7 +9,9 @@ visibility, propagate, render; each lasts until the next begins, render
 until ``done``).  Then, ``--trials`` times (case and target
 stage taken in turn, so every pair comes up), it starts the same command in
 a fresh job directory, waits for the target stage to begin, waits a random
-fraction of that stage's reference duration (seeded RNG), sends SIGKILL to
+fraction of that stage's reference duration (seeded RNG; for visibility,
+until a random number of its shards, 1 to all but one, have their markers:
+most of that stage's time is the workers' start), sends SIGKILL to
 the command's whole process group (the driver and its dask workers), waits
 until no process of the group is left, runs ``python -m pipeline.cli resume
 JOBDIR`` and compares its ``radiosity/B`` with the reference by
@@ -154,11 +156,18 @@ def run_reference(config: Path, job: Path, log: Path) -> dict:
     for i, s in enumerate(STAGES):
         nxt = next(t for t in starts[i + 1:] if t is not None)
         durations[s] = max(nxt - starts[i], POLL_S) if starts[i] is not None else POLL_S
-    return {"durations": durations, "total": end}
+    return {"durations": durations, "total": end, "shards": int(status(job).get("shards_total", 0))}
 
 
-def kill_once(config: Path, job: Path, log: Path, stage: str, delay: float) -> dict | None:
-    """Start the job, SIGKILL its group ``delay`` s after ``stage`` begins; what status.json says then (None: it finished first)."""
+def markers(job: Path) -> int:
+    return len(list(job.glob("state/visibility/*/*.done")))
+
+
+def kill_once(config: Path, job: Path, log: Path, stage: str, delay: float, after_markers: int = 0) -> dict | None:
+    """Start the job, SIGKILL its group ``delay`` s after ``stage`` begins; what status.json says then (None: it finished first).
+
+    ``after_markers`` > 0 (visibility): kill once that many shard markers are on disk instead.
+    """
     proc = start(cli("run", str(config), "--out", str(job)), log)
     t0 = time.perf_counter()
     began = None
@@ -169,7 +178,9 @@ def kill_once(config: Path, job: Path, log: Path, stage: str, delay: float) -> d
             s = status(job).get("stage")
             if s in STAGES and STAGES.index(s) >= target:
                 began = now
-        if began is not None and now - began >= delay:
+        if after_markers and markers(job) >= after_markers:
+            break
+        if not after_markers and began is not None and now - began >= delay:
             break
         time.sleep(POLL_S)
     if proc.poll() is not None:
@@ -182,7 +193,7 @@ def kill_once(config: Path, job: Path, log: Path, stage: str, delay: float) -> d
     if group_alive(proc.pid):
         raise RuntimeError(f"processes of group {proc.pid} outlived SIGKILL by 30 s")
     info = status(job)
-    return {"stage": info.get("stage", "(no status)"), "markers": len(list(job.glob("state/visibility/*/*.done"))),
+    return {"stage": info.get("stage", "(no status)"), "markers": markers(job),
             "shards_total": info.get("shards_total"), "iteration": info.get("iteration"),
             "config_written": (job / "config.toml").is_file()}
 
@@ -211,7 +222,7 @@ def main(trials, seed, resolution, radius, no_write):
             d = timing["durations"]
             say(f"| {case.label} | " + " | ".join(f"{d[s]:.2f}" for s in STAGES) + f" | {timing['total']:.1f} |")
         say()
-        say("| trial | case | target | delay s | killed in | progress at the kill | resume s | B bit-identical |")
+        say("| trial | case | target | moment after its start | killed in | progress at the kill | resume s | B bit-identical |")
         say("|---|---|---|---|---|---|---|---|")
         killed, identical, finished_first = Counter(), Counter(), 0
         failures = []
@@ -220,16 +231,19 @@ def main(trials, seed, resolution, radius, no_write):
             stage = STAGES[trial % len(STAGES)]
             config, reference, timing = refs[n]
             delay = rng.uniform(0.0, timing["durations"][stage])
+            # most of the visibility stage's time is its workers' start: its moments are spread over its shards
+            after = rng.randint(1, max(timing["shards"] - 1, 1)) if stage == "visibility" else 0
+            moment = f"{after} markers" if after else f"{delay:.2f} s"
             for attempt in range(ATTEMPTS):
                 job = tmp / f"trial{trial}-{attempt}"
-                info = kill_once(config, job, log, stage, delay)
+                info = kill_once(config, job, log, stage, delay, after)
                 if info is not None:
                     break
                 # the machine ran faster than during the reference: the same stage, sooner
                 finished_first += 1
                 delay /= 2
             if info is None:
-                say(f"| {trial + 1} | {CASES[n].label} | {stage} | {delay:.2f} | (finished before the kill, "
+                say(f"| {trial + 1} | {CASES[n].label} | {stage} | {moment} | (finished before the kill, "
                     f"{ATTEMPTS} times) | | | |")
                 continue
             progress = ""
@@ -250,7 +264,7 @@ def main(trials, seed, resolution, radius, no_write):
                                 f"{len(b)} voxels, max |diff| {float(np.abs(b - reference).max()):.3e}")
             killed[info["stage"]] += 1
             identical[info["stage"]] += same
-            say(f"| {trial + 1} | {CASES[n].label} | {stage} | {delay:.2f} | {info['stage']} | {progress} | "
+            say(f"| {trial + 1} | {CASES[n].label} | {stage} | {moment} | {info['stage']} | {progress} | "
                 f"{resume_s:.1f} | {'yes' if same else 'NO'} |")
         say()
         say("| stage killed | kills | resumed bit-identical |")
