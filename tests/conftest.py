@@ -8,9 +8,16 @@ the same :func:`pipeline.cluster.local_cluster` as a job's own (two workers:
 the suite's machine has two cores, and a job's answer does not depend on the
 worker count).  The CLI tests run ``radiosity`` in subprocesses, which start
 their own cluster as a user's job does; tests that pass a scheduler keep it.
+
+The suite runs in pytest-xdist processes (``addopts`` in pyproject.toml).  On a
+fresh clone most of its time is numba compiling kernels, so the files that
+compile the same kernels form one ``xdist_group`` (one process compiles them;
+the other loads nothing it did not need), and the group that compiles the
+parallel-lines kernel, the longest, is dealt first.
 """
 
 import contextlib
+from pathlib import Path
 
 import pytest
 
@@ -43,3 +50,26 @@ def shared_cluster():
     finally:
         pipeline.job.open_client = original
         _stack.close()
+
+
+# test files that compile the same kernels, by group; the first group is dealt first
+COMPILE_GROUPS = {
+    "test_parallel_lines.py": "parallel_lines",
+    "test_voxelize.py": "voxelize",
+    "test_stages.py": "voxelize",
+    "test_plan.py": "voxelize",
+    "test_render.py": "render",
+    "test_propagate.py": "propagate",
+    "test_lines.py": "walk",
+}
+_FIRST = "parallel_lines"
+
+
+@pytest.hookimpl(tryfirst=True)
+def pytest_collection_modifyitems(config, items):
+    # ``tryfirst``: before pytest-xdist's own hook reads the groups
+    for item in items:
+        group = COMPILE_GROUPS.get(Path(str(item.fspath)).name)
+        if group and not item.get_closest_marker("xdist_group"):
+            item.add_marker(pytest.mark.xdist_group(group))
+    items.sort(key=lambda item: COMPILE_GROUPS.get(Path(str(item.fspath)).name) != _FIRST)
