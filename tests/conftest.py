@@ -13,16 +13,30 @@ The suite runs in pytest-xdist processes (``addopts`` in pyproject.toml).  On a
 fresh clone most of its time is numba compiling kernels, so the files that
 compile the same kernels form one ``xdist_group`` (one process compiles them;
 the other loads nothing it did not need), and the group that compiles the
-parallel-lines kernel, the longest, is dealt first.
+parallel-lines kernel, the longest, is dealt first.  Each process's numba
+kernels get its share of the cores, so that one process's parallel kernels
+do not slow the other's compile.
 """
 
 import contextlib
+import os
 from pathlib import Path
 
 import pytest
 
 import pipeline.job
 from pipeline import cluster as cluster_module
+
+def _share_the_cores():
+    # under pytest-xdist: numba threads of this process = cores / processes
+    processes = int(os.environ.get("PYTEST_XDIST_WORKER_COUNT", "1"))
+    if processes > 1:
+        from workers import jit
+
+        jit.set_threads(max(1, cluster_module.default_workers() // processes))
+
+
+_share_the_cores()
 
 _shared = {}
 _stack = contextlib.ExitStack()
