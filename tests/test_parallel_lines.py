@@ -92,7 +92,7 @@ def test_pairs_are_opposite_and_cover_the_sphere():
     assert (offsets[pairs[:, 0]][np.arange(len(pairs)), dom] > 0).all()
 
 
-@pytest.mark.parametrize("radius", [3, 7])
+@pytest.mark.parametrize("radius", [3, pytest.param(7, marks=pytest.mark.slow)])
 def test_lines_partition_the_grid_and_every_prefix_is_6_connected(radius):
     # every cell of a full grid is a voxel: the links are the lines themselves
     dims = np.array([9, 8, 10], np.int64)
@@ -139,7 +139,7 @@ def test_lines_partition_the_grid_and_every_prefix_is_6_connected(radius):
         assert seen == n  # each voxel on exactly one line
 
 
-@pytest.mark.parametrize("seed", [0, 1, 2])
+@pytest.mark.parametrize("seed", [0, 1, pytest.param(2, marks=pytest.mark.slow)])
 def test_trace_pairs_equals_the_definition(seed):
     ijk, nq, crease, ids = random_scene(seed)
     offsets, _ = discrete_sphere(4)

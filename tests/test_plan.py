@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import json
-import time
 from collections import namedtuple
 from pathlib import Path
 
@@ -57,23 +56,23 @@ def test_large_radius_is_estimated_without_building_the_sphere(monkeypatch):
         raise AssertionError("the plan built Sigma_R of a large R")
 
     monkeypatch.setattr(workers.sphere, "discrete_sphere", refuse)
-    t0 = time.perf_counter()
-    est = sizing.estimate(cornell(radius=200))
-    assert time.perf_counter() - t0 < 30  # no visibility, no sphere: seconds at most
+    est = sizing.estimate(cornell(radius=200))  # Sigma_200 is never built (refused above)
     # the run of R = 200 on this scene: 6.9 GiB peak, 852 MB store, 6,258 voxels
     assert 6.9 / 2 < est.peak_bytes / 2**30 < 6.9 * 2
     assert 852e6 / 2 < est.store_bytes < 852e6 * 2
 
 
-def test_resolution_4096_is_refused_before_anything_is_written(tmp_path):
-    t0 = time.perf_counter()
+def test_resolution_4096_is_refused_before_anything_is_written(tmp_path, monkeypatch):
+    def refuse(*args, **kwargs):
+        raise AssertionError("the job voxelized before the size check refused it")
+
+    monkeypatch.setattr("pipeline.job.voxelize_stage", refuse)
     with pytest.raises(UserError) as err:
         pipeline.run(cornell(resolution=4096, radius=30), tmp_path / "job", verbose=False)
     message = str(err.value)
     assert "\n" not in message and "does not fit" in message and "--force" in message
     assert "GiB" in message or "MB" in message
     assert not (tmp_path / "job").exists()
-    assert time.perf_counter() - t0 < 60
 
 
 def test_memory_refusal_names_the_figures(tmp_path, monkeypatch):
