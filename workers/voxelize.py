@@ -264,7 +264,9 @@ def _sample_all(triangles, corner_normals, fallback, skip, shared, axis, dims):
     counts = np.empty(t_count, np.int64)
     for t in prange(t_count):
         triangle = Triangle(triangles[t], corner_normals[t], fallback[t], skip[t], shared[t], axis[t])
-        counts[t] = _triangle_samples(triangle, dims, False, 0, dummy)
+        # np.bool_ and np.int64, not literals: numba would compile the callee once
+        # for each literal value, and the count pass gains nothing from it
+        counts[t] = _triangle_samples(triangle, dims, np.bool_(False), np.int64(0), dummy)
     offsets = np.empty(t_count + 1, np.int64)
     offsets[0] = 0
     for t in range(t_count):
@@ -278,7 +280,7 @@ def _sample_all(triangles, corner_normals, fallback, skip, shared, axis, dims):
     out = Samples(keys, nrm, wts, shs, centre)
     for t in prange(t_count):
         triangle = Triangle(triangles[t], corner_normals[t], fallback[t], skip[t], shared[t], axis[t])
-        _triangle_samples(triangle, dims, True, offsets[t], out)
+        _triangle_samples(triangle, dims, np.bool_(True), offsets[t], out)
     return keys, nrm, wts, shs, centre, offsets
 
 
