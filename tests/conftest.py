@@ -4,9 +4,9 @@ Most tests run small jobs through :func:`pipeline.run`, and each run would
 start and stop its own LocalCluster (about 2 s, plus loading the compiled
 kernels into two fresh worker processes).  Here every in-process run without
 an explicit scheduler is sent to one cluster started on first use, built by
-the same :func:`pipeline.cluster.local_cluster` as a job's own (two workers:
-the suite's machine has two cores, and a job's answer does not depend on the
-worker count).  The CLI tests run ``radiosity`` in subprocesses, which start
+the same :func:`pipeline.cluster.local_cluster` as a job's own (one worker per
+core the process has: the suite's machine has two cores, and a job's answer
+does not depend on the worker count).  The CLI tests run ``radiosity`` in subprocesses, which start
 their own cluster as a user's job does; tests that pass a scheduler keep it.
 
 The suite runs in pytest-xdist processes (``addopts`` in pyproject.toml).  On a
@@ -50,7 +50,9 @@ def _shared_client(workers=0, scheduler=None, **options):
         return
     cluster_module.check_workers(workers, "workers")
     if "address" not in _shared:
-        _shared["address"] = _stack.enter_context(cluster_module.local_cluster(2)).scheduler_address
+        # two workers, or one a process under pytest-xdist: one per core in all
+        workers = max(1, 2 // int(os.environ.get("PYTEST_XDIST_WORKER_COUNT", "1")))
+        _shared["address"] = _stack.enter_context(cluster_module.local_cluster(workers)).scheduler_address
     with cluster_module.open_client(0, _shared["address"], **options) as client:
         yield client
 
@@ -69,6 +71,7 @@ def shared_cluster():
 # test files that compile the same kernels, by group; the first group is dealt first
 COMPILE_GROUPS = {
     "test_parallel_lines.py": "parallel_lines",
+    "test_reference.py": "reference",  # its module fixture runs the default Cornell job once
     "test_voxelize.py": "voxelize",
     "test_stages.py": "voxelize",
     "test_plan.py": "voxelize",

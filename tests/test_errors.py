@@ -381,7 +381,8 @@ def test_disk_full_on_a_tiny_file_system_then_resume(tmp_path):
         pytest.skip("mounting a tmpfs needs root")
     try:
         path, job = light_over_floor(tmp_path, resolution=24, radius=6), disk / "job"
-        status, stderr = radiosity("run", path, "--out", job, "--quiet")
+        # --force: the size check would refuse the job for the disk before it starts
+        status, stderr = radiosity("run", path, "--out", job, "--quiet", "--force")
         assert_one_line(status, stderr, ": disk full; ", "free on", f"`radiosity resume {job}` continues")
         subprocess.run(["mount", "-o", "remount,size=64m", str(disk)], check=True)
         status, stderr = radiosity("resume", job)

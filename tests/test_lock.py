@@ -219,7 +219,8 @@ def two_runs(tmp_path, trial):
 
 @pytest.mark.slow
 def test_two_simultaneous_runs_exactly_one_runs(tmp_path):
-    for trial in range(3):
+    # one trial here; python -m bench.lock_race runs 20
+    for trial in range(1):
         codes, outs = two_runs(tmp_path, trial)
         assert sorted(c == 0 for c in codes) == [False, True], (codes, outs)
         loser = outs[codes.index(next(c for c in codes if c != 0))]

@@ -44,19 +44,20 @@ def with_ends(entries, counts):
     return out
 
 
-def trace_all(ijk, nq, crease, dims, offsets, threads=2, narrow=True):
+def trace_all(ijk, nq, crease, dims, offsets, threads=2):
     """All streams of a scene, decoded: ``{(pair, sign): hits}`` in voxel id order.
 
-    ``narrow``: trace with int16 copies of ijk and nq, as the visibility stage
-    does, so the tests compile the kernel for the types the pipeline runs
-    (one compile of trace_pairs is most of the fast tier's time).
+    Traced with int16 copies of ijk and nq, as the visibility stage does, so
+    the tests compile the kernel for the types the pipeline runs (one compile
+    of trace_pairs is most of the fast tier's time), and the naive reference
+    checks the narrow inputs.
     """
     dims = np.asarray(dims, np.int64)
     depth = depth_for(dims)
     children = build_octree(ijk, depth)
     pairs = direction_pairs(offsets)
     vox = VoxelSet(ijk, nq, crease)
-    traced = VoxelSet(ijk.astype(np.int16), nq.astype(np.int16), crease) if narrow else vox
+    traced = VoxelSet(ijk.astype(np.int16), nq.astype(np.int16), crease)
     entries, counts = trace_pairs(neighbour_lists(Octree(children, depth, dims), vox), dims, traced,
                                   DirectionPairs(offsets, pairs), 0, len(pairs), axis_layouts(ijk, dims), threads)
     assert entries.shape == (len(pairs), len(ijk))
@@ -179,16 +180,13 @@ def test_remainders_wider_than_a_byte():
             assert len(want) > 0 and got[j, k].tolist() == [want[x] for x in sorted(want)], (offsets[i], k)
 
 
-@pytest.mark.slow  # compiles trace_pairs a second time, for int32 inputs
-def test_thread_count_and_narrow_inputs_do_not_change_the_store():
+@pytest.mark.slow
+def test_thread_count_does_not_change_the_store():
     ijk, nq, crease, ids = random_scene(4)
     offsets, _ = discrete_sphere(5)
     one = trace_all(ijk, nq, crease, ids.shape, offsets, threads=1)[2]
     two = trace_all(ijk, nq, crease, ids.shape, offsets, threads=3)[2]
     assert np.array_equal(one, two)
-    # the stage passes int16 copies of ijk and nq (half the memory traffic): the same store as int32
-    wide = trace_all(ijk, nq, crease, ids.shape, offsets, threads=2, narrow=False)[2]
-    assert np.array_equal(one, wide)
 
 
 def test_closed_box_has_no_leaks():

@@ -60,7 +60,7 @@ class LinesInputs(NamedTuple):
 
     neighbours: tuple  # workers.parallel_lines.neighbour_lists
     dims: np.ndarray  # (3,) int64
-    ijk: np.ndarray  # (N, 3) int16 where the grid fits, else int32
+    ijk: np.ndarray  # (N, 3) int16
     nq: np.ndarray  # (N, 3) int16
     crease: np.ndarray  # (N,) int8
     offsets: np.ndarray  # (D, 3) int32
@@ -144,9 +144,12 @@ class ParallelMethod:
         # The pass streams ijk and nq once per direction pair: int16 copies (grid
         # and normal scale both fit) halve that memory traffic, and the pass is
         # memory-bound at the paper's scale.
-        small = int(t.dims.max()) < 2**15
+        # The config bounds the resolution (4096), so every grid fits; the
+        # kernel is compiled for int16 only.
+        if int(t.dims.max()) >= 2**15:
+            raise ValueError(f"grid {t.dims.tolist()} is too large for the parallel lines' int16 coordinates")
         return LinesInputs(neighbour_lists(Octree(t.children, t.depth, t.dims), VoxelSet(t.ijk, t.nq, t.crease)), t.dims,
-                           t.ijk.astype(np.int16) if small else t.ijk, t.nq.astype(np.int16), t.crease, t.offsets, pairs,
+                           t.ijk.astype(np.int16), t.nq.astype(np.int16), t.crease, t.offsets, pairs,
                            axis_layouts(t.ijk, t.dims), t.solid)
 
     def trace(self, store_path, key, shard, args, inputs: LinesInputs, threads):
