@@ -3,7 +3,7 @@
 Most of a fresh clone's fast test tier is numba compiling kernels, and
 ``trace_pairs`` (``workers/parallel_lines.py``) is the longest of them.  Each
 round runs a fresh Python process with an empty ``NUMBA_CACHE_DIR`` that builds
-a 4 x 4 x 4 box shell, compiles the kernels it needs first (not counted), then
+a 4 x 4 x 4 box shell (``reference.scenes.box_shell``), compiles the kernels it needs first (not counted), then
 calls ``trace_pairs`` with the visibility stage's int16 inputs once and
 prints the CPU seconds of that call (the compile; the trace itself takes
 milliseconds).  To compare two versions, run each checkout's copy in turns::
@@ -25,8 +25,8 @@ PROBE = """
 import resource
 import numpy as np
 from workers.bundles import DirectionPairs, Octree, VoxelSet
-from workers.lines import quantize_normals
-from workers.octree import build_octree, morton_order
+from reference.scenes import box_shell
+from workers.octree import build_octree
 from workers.parallel_lines import axis_layouts, direction_pairs, neighbour_lists, trace_pairs
 from workers.sphere import discrete_sphere
 
@@ -34,18 +34,7 @@ def cpu():
     r = resource.getrusage(resource.RUSAGE_SELF)
     return r.ru_utime + r.ru_stime
 
-size = 4
-g = np.arange(1, size + 1)
-i, j, k = np.meshgrid(g, g, g, indexing="ij")
-shell = (i == 1) | (i == size) | (j == 1) | (j == size) | (k == 1) | (k == size)
-ijk = np.stack([i[shell], j[shell], k[shell]], 1).astype(np.int32)
-normal = np.zeros(ijk.shape)
-for a in range(3):
-    normal[:, a] = (ijk[:, a] == 1) * 1.0 - (ijk[:, a] == size) * 1.0
-crease = ((normal != 0).sum(axis=1) > 1).astype(np.int8)
-normal /= np.linalg.norm(normal, axis=1, keepdims=True)
-order = morton_order(ijk)
-ijk, nq, crease = ijk[order], quantize_normals(normal[order]), crease[order]
+ijk, nq, crease = box_shell(4)
 dims = np.array([6, 6, 6], np.int64)
 offsets, _ = discrete_sphere(2)
 pairs = direction_pairs(offsets)

@@ -33,46 +33,16 @@ import numpy as np
 import zarr
 
 from bench.report import Transcript, command_line, fenced, write_docs
+from reference.scenes import cornell_parts_config
 
 ROOT = Path(__file__).resolve().parents[1]
-PARTS = ROOT / "configs" / "cornell_box" / "parts"
 KINDS = ("delete", "truncate", "overwrite 64 bytes", "flip one bit")
 
 
 def small_config(folder: Path, method: str) -> Path:
     """A small Cornell box (about 1,600 voxels, R = 4) of several shards and chunks, no camera."""
-    parts = {"floor": "white", "ceiling": "white", "back": "white", "left_red": "red", "right_green": "green",
-             "short_block": "white", "tall_block": "white", "light": "light"}
-    lines = []
-    for part, mat in parts.items():
-        lines += ["[[objects]]", f'mesh = "{PARTS / (part + ".obj")}"', f'material = "{mat}"', ""]
-    lines += f"""
-[materials.white]
-reflectance = [0.725, 0.71, 0.68]
-[materials.red]
-reflectance = [0.63, 0.065, 0.05]
-[materials.green]
-reflectance = [0.14, 0.45, 0.091]
-[materials.light]
-reflectance = [0.78, 0.78, 0.78]
-exitance = [53.407, 37.699, 12.566]
-[voxelization]
-resolution = 16
-[visibility]
-radius = 4
-method = "{method}"
-shard_voxels = 256
-chunk_voxels = 128
-pairs_per_shard = 8
-chunk_entries = 4096
-[propagation]
-method = "{"gauss-seidel" if method == "walk" else "jacobi"}"
-max_iterations = 100
-tolerance = 1e-3
-""".splitlines()
-    path = Path(folder) / f"{method}.toml"
-    path.write_text("\n".join(lines) + "\n")
-    return path
+    return cornell_parts_config(Path(folder), f"{method}.toml", resolution=16, radius=4, shard=256, chunk=128,
+                                method=method, pairs=8, chunk_entries=4096, tolerance=1e-3, camera=False, workers=0)
 
 
 def radiosity(job_dir) -> np.ndarray:

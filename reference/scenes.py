@@ -51,6 +51,8 @@ import pipeline
 from pipeline import schema
 from pipeline.config import parse_config
 from pipeline.stores import visibility_rows
+from workers.lines import quantize_normals
+from workers.octree import morton_order
 
 RHO_RECEIVER = 0.5
 E_EMITTER = 1.0
@@ -183,6 +185,75 @@ def direction_quadrature_coaxial_discs(radius, disc_radius=0.5, distance=0.5, we
 
 # ----------------------------------------------------------------------------
 # meshes
+
+
+def box_shell(size):
+    """Voxels of the inside faces of a cube [1, size]^3, inward normals (averaged at edges), crease flags."""
+    g = np.arange(1, size + 1)
+    i, j, k = np.meshgrid(g, g, g, indexing="ij")
+    shell = (i == 1) | (i == size) | (j == 1) | (j == size) | (k == 1) | (k == size)
+    ijk = np.stack([i[shell], j[shell], k[shell]], 1).astype(np.int32)
+    normal = np.zeros(ijk.shape)
+    for a in range(3):
+        normal[:, a] = (ijk[:, a] == 1) * 1.0 - (ijk[:, a] == size) * 1.0
+    crease = ((normal != 0).sum(axis=1) > 1).astype(np.int8)  # edges and corners
+    normal /= np.linalg.norm(normal, axis=1, keepdims=True)
+    order = morton_order(ijk)
+    return ijk[order], quantize_normals(normal[order]), crease[order]
+
+
+CORNELL_PARTS = Path(__file__).resolve().parents[1] / "configs" / "cornell_box" / "parts"
+CAMERA_TOML = """[[cameras]]
+name = "front"
+position = [278.0, 273.0, -800.0]
+look_at = [278.0, 273.0, 0.0]
+fov = 39.3
+width = 48
+height = 48
+"""
+
+
+def cornell_parts_config(tmp_path, name="job.toml", *, resolution=32, radius=8, shard=1024, chunk=256,
+                         red=(0.63, 0.065, 0.05), light=(53.407, 37.699, 12.566), method="walk", pairs=0,
+                         chunk_entries=65536, tolerance=1e-4, camera=True, workers=2):
+    """The Cornell box of configs/cornell_box/parts/ as a job config written to ``tmp_path / name``; returns its path."""
+    parts = {
+        "floor": "white", "ceiling": "white", "back": "white", "left_red": "red",
+        "right_green": "green", "short_block": "white", "tall_block": "white", "light": "light",
+    }
+    camera_toml = CAMERA_TOML if camera else ""
+    lines = []
+    for part, mat in parts.items():
+        lines += ["[[objects]]", f'mesh = "{CORNELL_PARTS / (part + ".obj")}"', f'material = "{mat}"', ""]
+    lines += f"""
+[materials.white]
+reflectance = [0.725, 0.71, 0.68]
+[materials.red]
+reflectance = {list(red)}
+[materials.green]
+reflectance = [0.14, 0.45, 0.091]
+[materials.light]
+reflectance = [0.78, 0.78, 0.78]
+exitance = {list(light)}
+[voxelization]
+resolution = {resolution}
+[visibility]
+radius = {radius}
+method = "{method}"
+shard_voxels = {shard}
+chunk_voxels = {chunk}
+pairs_per_shard = {pairs}
+chunk_entries = {chunk_entries}
+[propagation]
+method = "{"gauss-seidel" if method == "walk" else "jacobi"}"
+max_iterations = 100
+tolerance = {tolerance}
+{camera_toml}[cluster]
+workers = {workers}
+""".splitlines()
+    path = tmp_path / name
+    path.write_text("\n".join(lines) + "\n")
+    return path
 
 
 def write_mesh(path: Path, vertices, faces) -> Path:

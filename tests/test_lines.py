@@ -4,6 +4,7 @@ import numba
 import numpy as np
 import pytest
 
+from reference.scenes import box_shell
 from tests import naive
 from workers.bundles import Octree, VoxelSet
 from workers.lines import MISS, first_hit, line_voxels, quantize_normals
@@ -157,21 +158,6 @@ def test_closed_box_has_no_leaks():
     width = int(front_counts(nq, offsets).max())
     hits = trace_rows(Octree(children, depth, dims), VoxelSet(ijk, nq, crease), offsets, 0, len(ijk), width)
     assert not (hits == MISS).any()
-
-
-def box_shell(size):
-    """Voxels of the inside faces of a cube [1, size]^3, inward normals (averaged at edges), crease flags."""
-    g = np.arange(1, size + 1)
-    i, j, k = np.meshgrid(g, g, g, indexing="ij")
-    shell = (i == 1) | (i == size) | (j == 1) | (j == size) | (k == 1) | (k == size)
-    ijk = np.stack([i[shell], j[shell], k[shell]], 1).astype(np.int32)
-    normal = np.zeros(ijk.shape)
-    for a in range(3):
-        normal[:, a] = (ijk[:, a] == 1) * 1.0 - (ijk[:, a] == size) * 1.0
-    crease = ((normal != 0).sum(axis=1) > 1).astype(np.int8)  # edges and corners
-    normal /= np.linalg.norm(normal, axis=1, keepdims=True)
-    order = morton_order(ijk)
-    return ijk[order], quantize_normals(normal[order]), crease[order]
 
 
 def test_visibility_pass_is_integer_only():

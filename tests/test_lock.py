@@ -7,12 +7,12 @@ import multiprocessing
 import os
 import socket
 import subprocess
-import sys
 import time
 from pathlib import Path
 
 import pytest
 
+from bench.lock_race import race
 from pipeline import lock as job_lock
 from pipeline.errors import UserError
 from pipeline.stores import JobDir
@@ -183,46 +183,12 @@ def test_status_shows_the_owner(tmp_path):
 # ----------------------------------------------------------------------------
 # two `radiosity run` on one job directory
 
-CONFIG = """
-[[objects]]
-mesh = "{mesh}"
-[voxelization]
-resolution = 16
-[visibility]
-radius = 4
-method = "walk"
-[propagation]
-max_iterations = 20
-[[cameras]]
-name = "front"
-position = [278.0, 273.0, -800.0]
-look_at = [278.0, 273.0, 0.0]
-width = 16
-height = 16
-[cluster]
-workers = 1
-"""
-
-
-def two_runs(tmp_path, trial):
-    """Start two ``radiosity run`` on one fresh job directory at once: (exit codes, outputs)."""
-    cfg = tmp_path / "job.toml"
-    cfg.write_text(CONFIG.format(mesh=ROOT / "configs" / "cornell_box" / "cornell_box.obj"))
-    out = tmp_path / f"job{trial}"
-    cmd = [sys.executable, "-m", "pipeline.cli", "run", str(cfg), "--out", str(out), "--quiet"]
-    env = {**os.environ, "PYTHONPATH": str(ROOT)}
-    procs = [subprocess.Popen(cmd, cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
-             for _ in range(2)]
-    outs = [p.communicate(timeout=300)[0] for p in procs]
-    return [p.returncode for p in procs], outs
-
-
 @pytest.mark.slow
 def test_two_simultaneous_runs_exactly_one_runs(tmp_path):
     # one trial here; python -m bench.lock_race runs 20
     for trial in range(1):
-        codes, outs = two_runs(tmp_path, trial)
+        codes, outs, finished = race(tmp_path, trial)
         assert sorted(c == 0 for c in codes) == [False, True], (codes, outs)
         loser = outs[codes.index(next(c for c in codes if c != 0))]
         assert "already running" in loser
-        assert (tmp_path / f"job{trial}" / "timings.json").is_file()
+        assert finished and (tmp_path / f"job{trial}" / "timings.json").is_file()

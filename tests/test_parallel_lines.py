@@ -5,7 +5,8 @@ import numpy as np
 import pytest
 
 from tests import naive
-from tests.test_lines import box_shell, random_scene, tilted_plane
+from reference.scenes import box_shell
+from tests.test_lines import random_scene, tilted_plane
 from workers.lines import MISS
 from workers.octree import build_octree, depth_for
 from workers.parallel_lines import (

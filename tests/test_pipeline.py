@@ -16,57 +16,11 @@ from pipeline import schema
 from pipeline.config import load_config
 from pipeline.images import read_exr
 from pipeline.stores import visibility_rows
+from reference.scenes import cornell_parts_config as cornell_config
 
 ROOT = Path(__file__).resolve().parents[1]
 PARTS = ROOT / "configs" / "cornell_box" / "parts"
 pytestmark = pytest.mark.slow
-
-
-def cornell_config(tmp_path, name="job.toml", *, resolution=32, radius=8, shard=1024, chunk=256, red=(0.63, 0.065, 0.05),
-                   light=(53.407, 37.699, 12.566), method="walk", pairs=0):
-    parts = {
-        "floor": "white", "ceiling": "white", "back": "white", "left_red": "red",
-        "right_green": "green", "short_block": "white", "tall_block": "white", "light": "light",
-    }
-    lines = []
-    for part, mat in parts.items():
-        lines += ["[[objects]]", f'mesh = "{PARTS / (part + ".obj")}"', f'material = "{mat}"', ""]
-    lines += f"""
-[materials.white]
-reflectance = [0.725, 0.71, 0.68]
-[materials.red]
-reflectance = {list(red)}
-[materials.green]
-reflectance = [0.14, 0.45, 0.091]
-[materials.light]
-reflectance = [0.78, 0.78, 0.78]
-exitance = {list(light)}
-[voxelization]
-resolution = {resolution}
-[visibility]
-radius = {radius}
-method = "{method}"
-shard_voxels = {shard}
-chunk_voxels = {chunk}
-pairs_per_shard = {pairs}
-chunk_entries = 65536
-[propagation]
-method = "{"gauss-seidel" if method == "walk" else "jacobi"}"
-max_iterations = 100
-tolerance = 1e-4
-[[cameras]]
-name = "front"
-position = [278.0, 273.0, -800.0]
-look_at = [278.0, 273.0, 0.0]
-fov = 39.3
-width = 48
-height = 48
-[cluster]
-workers = 2
-""".splitlines()
-    path = tmp_path / name
-    path.write_text("\n".join(lines) + "\n")
-    return path
 
 
 def store(job):

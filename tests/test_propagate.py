@@ -5,7 +5,8 @@ import pytest
 
 from pipeline.stages.sweeps import SweepInputs, rows_sweep
 from tests import naive
-from tests.test_lines import box_shell, random_scene
+from reference.scenes import box_shell
+from tests.test_lines import random_scene
 from workers.bundles import Octree, VoxelSet
 from workers.octree import build_octree, depth_for
 from workers.propagate import direction_weights, weight_scales
