@@ -22,6 +22,7 @@ import numpy as np
 import trimesh
 
 from pipeline.config import ConfigError, JobConfig, MaterialSpec
+from workers.elements import surface_components
 from workers.normals import corner_normals as _corner_normals
 
 # Triangles with area below this fraction of the squared bounding-box diagonal
@@ -41,6 +42,12 @@ class Scene:
         winding (right-hand rule).
     triangle_material : (T,) int32
         Index into ``materials``.
+    triangle_surface : (T,) int32
+        The connected surface of each triangle (``workers.elements.surface_components``,
+        per mesh file): numbered over the whole scene.
+    surface_closed : (C,) bool
+        The surface is closed and consistently wound: it has one side, the
+        one its faces point to; an open surface has two.
     materials : tuple[MaterialSpec, ...]
         Distinct materials, named after the config table (``white``) or, for a
         mesh's own material, ``"<mesh stem>:<MTL name>"`` (``cornell_box:red``).
@@ -50,6 +57,8 @@ class Scene:
     corner_normals: np.ndarray
     triangle_material: np.ndarray
     materials: tuple
+    triangle_surface: np.ndarray = None
+    surface_closed: np.ndarray = None
 
     def bounds(self) -> tuple[np.ndarray, np.ndarray]:
         """Smallest and largest corner coordinates, two (3,) float64 arrays."""
@@ -74,19 +83,26 @@ def load_scene(config: JobConfig) -> Scene:
         if obj.material is not None:
             table.add(config.materials[obj.material])
 
-    triangles, normals, material_ids = [], [], []
+    triangles, normals, material_ids, surfaces, closed = [], [], [], [], []
     for obj in config.objects:
         override = None if obj.material is None else table.add(config.materials[obj.material])
+        first = len(triangles)
         for tri, nrm, mat in _load_object(obj.mesh, override, table, config.source):
             triangles.append(tri)
             normals.append(nrm)
             material_ids.append(np.full(len(tri), mat, np.int32))
+        # a file's surfaces: its submeshes (one per material) joined where they share edges
+        label, shut = surface_components(np.concatenate(triangles[first:]))
+        surfaces.append((label + sum(len(c) for c in closed)).astype(np.int32))
+        closed.append(shut)
 
     return Scene(
         triangles=np.concatenate(triangles),
         corner_normals=np.concatenate(normals),
         triangle_material=np.concatenate(material_ids),
         materials=tuple(table.materials),
+        triangle_surface=np.concatenate(surfaces),
+        surface_closed=np.concatenate(closed),
     )
 
 

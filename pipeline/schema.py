@@ -19,7 +19,7 @@ class ArraySpec:
     """One stored array.
 
     name : zarr path in the job store, dtype : numpy dtype, dims : dimension
-    names (N voxels, M materials, D directions, W the walk's row width, P
+    names (N surface elements, M materials, D directions, W the walk's row width, P
     direction pairs, S shards, E entries of a shard, K chunks of a shard
     row), units, doc : what it holds, chunks : the chunking rule, codec :
     the compression (one of ``CODECS``).
@@ -109,17 +109,19 @@ def _spec(name, dtype, dims, units, doc, chunks=WHOLE_ROWS, codec="Blosc zstd 3,
 
 
 VOXELS_IJK = _spec("voxels/ijk", "int32", ("N", "3"), "voxel",
-                   "grid coordinates of each surface voxel; voxel ids are their Morton ranks")
-VOXELS_POSITION = _spec("voxels/position", "float32", ("N", "3"), "world", "world coordinates of voxel centres")
+                   "grid coordinates of each surface element's voxel (rows are elements: a voxel's elements are "
+                   "consecutive, and voxels are in Morton order)")
+VOXELS_POSITION = _spec("voxels/position", "float32", ("N", "3"), "world", "world coordinates of each element's voxel centre")
 VOXELS_NORMAL = _spec("voxels/normal", "float32", ("N", "3"), "1",
-                      "unit normal: the mesh's interpolated normals at the voxel's samples; on a crease voxel the "
-                      "area-weighted mean of the faces in its cube")
+                      "unit normal of each element's side (walk: the area-weighted mean of its piece's "
+                      "interpolated normals; parallel lines: of the voxel's samples, on a crease voxel the "
+                      "area-weighted mean of the faces in its cube)")
 VOXELS_NORMAL_INT = _spec("voxels/normal_int", "int32", ("N", "3"), "1/4096",
                           "the normal rounded to integers (scale 4096), used by the visibility and the gather")
 VOXELS_CREASE = _spec("voxels/crease", "int8", ("N",), "1", "1 for a voxel on a crease (box edge or corner), 0 elsewhere")
-VOXELS_MATERIAL = _spec("voxels/material", "int32", ("N",), "index", "material of each voxel, row of materials/*")
+VOXELS_MATERIAL = _spec("voxels/material", "int32", ("N",), "index", "material of each element, row of materials/*")
 VOXELS_EMISSION_WEIGHT = _spec("voxels/emission_weight", "float32", ("N",), "1",
-                               "fraction of its material's exitance the voxel emits")
+                               "fraction of its material's exitance the element emits")
 MATERIALS_REFLECTANCE = _spec("materials/reflectance", "float32", ("M", "3"), "1", "RGB reflectance rho in [0, 1)")
 MATERIALS_EXITANCE = _spec("materials/exitance", "float32", ("M", "3"), "W/m^2", "RGB exitance E")
 OCTREE_CHILDREN = _spec("octree/children", "int32", ("nodes", "8"), "index", "octree node table (see workers/octree.py)")
@@ -151,7 +153,23 @@ VISIBILITY_BURIED = _spec("visibility/buried", "int8", ("N",), "1",
                           "its weight): every line of a sealed voxel (back hits 99% of the weight or more), and every "
                           "line of a partial one that does not escape (a back hit, a miss, a hit in its "
                           "26-neighbourhood), sees the voxel itself")
-RADIOSITY_B = _spec("radiosity/B", "float32", ("N", "3"), "W/m^2", "RGB radiosity of each voxel")
+ELEMENTS_ANCHOR = _spec("elements/anchor", "int32", ("N", "3"), "1/1024 voxel",
+                        "where each surface element's lines start: the centroid of its piece of surface in its "
+                        "voxel, as an offset from the voxel's centre (0 with the parallel lines)")
+ELEMENTS_COUNT = _spec("elements/count", "int32", ("N",), "1",
+                       "at the first element of each voxel, the voxel's number of elements (0 at the others); "
+                       "the octree's leaves hold each voxel's first element")
+ELEMENTS_PROXY = _spec("elements/proxy", "int32", ("N",), "index",
+                       "the element a line that meets it sees: itself, or where its piece only touches its "
+                       "voxel's cube, a neighbouring element of the same surface (it traces no lines)")
+ELEMENTS_TRACED = _spec("elements/traced", "int8", ("N",), "1",
+                        "1 for an element whose lines are traced; 0 where its piece only touches its voxel's cube "
+                        "or it is pressed against another surface (it gets no light)")
+ELEMENTS_SURFACE = _spec("elements/surface", "int32", ("N",), "index",
+                         "the connected surface of each element (a mesh file's triangles joined by shared edges)")
+ELEMENTS_AREA = _spec("elements/area", "float64", ("N",), "voxel^2",
+                      "area of each element's piece of surface in its voxel (0 with the parallel lines)")
+RADIOSITY_B = _spec("radiosity/B", "float32", ("N", "3"), "W/m^2", "RGB radiosity of each element")
 
 ARRAYS = {
     s.name: s
@@ -159,7 +177,8 @@ ARRAYS = {
         VOXELS_IJK, VOXELS_POSITION, VOXELS_NORMAL, VOXELS_NORMAL_INT, VOXELS_CREASE, VOXELS_MATERIAL,
         VOXELS_EMISSION_WEIGHT, MATERIALS_REFLECTANCE, MATERIALS_EXITANCE, OCTREE_CHILDREN, DIRECTIONS_OFFSET,
         DIRECTIONS_SOLID_ANGLE, VISIBILITY_HITS, VISIBILITY_PAIRS, VISIBILITY_LINES, VISIBILITY_LINE_COUNTS,
-        VISIBILITY_LINE_HEADS, VISIBILITY_BACK_WEIGHT, VISIBILITY_BURIED, RADIOSITY_B,
+        VISIBILITY_LINE_HEADS, VISIBILITY_BACK_WEIGHT, VISIBILITY_BURIED, ELEMENTS_ANCHOR, ELEMENTS_COUNT,
+        ELEMENTS_PROXY, ELEMENTS_TRACED, ELEMENTS_SURFACE, ELEMENTS_AREA, RADIOSITY_B,
     )
 }
 

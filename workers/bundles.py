@@ -233,6 +233,8 @@ class Shading(NamedTuple):
     background : (3,) float64 radiance of rays that leave the grid
     radius : float, the tent filter's radius, voxels
     power : int, exponent of the normal-agreement weight
+    count : (N,) int32, at a voxel's first element its number of elements
+    anchor : (N, 3) int32 element anchors, 1/ANCHOR_SCALE voxel from the voxel's centre
     """
 
     radiance: np.ndarray
@@ -240,6 +242,8 @@ class Shading(NamedTuple):
     background: np.ndarray
     radius: float
     power: int
+    count: np.ndarray
+    anchor: np.ndarray
 
 
 class Triangle(NamedTuple):
@@ -295,3 +299,28 @@ class SampleRuns(NamedTuple):
     order: np.ndarray
     starts: np.ndarray
     material: np.ndarray
+
+
+class ElementSet(NamedTuple):
+    """The surface elements as the element visibility reads them (``workers.element_lines``); ids are rows.
+
+    Fields
+    ------
+    ijk : (N, 3) int32 the cell of each element's voxel
+    nq : (N, 3) int32 integer normals of the element's side (unit normal times
+        ``workers.lines.NORMAL_SCALE``)
+    anchor : (N, 3) int32 offset of its anchor from the voxel's centre, in
+        1 / ``workers.elements.ANCHOR_SCALE`` voxel
+    count : (N,) int32, at a voxel's first element: how many elements the voxel holds
+    proxy : (N,) int32, the element a line that meets it sees (itself, or
+        a neighbour's where its piece only touches its cube; ``workers.elements``)
+    traced : (N,) int8, 1 for an element whose lines are traced (0: its piece
+        only touches its cube, or it is pressed against another surface)
+    """
+
+    ijk: np.ndarray
+    nq: np.ndarray
+    anchor: np.ndarray
+    count: np.ndarray
+    proxy: np.ndarray
+    traced: np.ndarray

@@ -197,6 +197,23 @@ def emission_weights(normal, covered, share, crease, material, mesh_area, h, *, 
     return weight * scale[material]
 
 
+def element_emission_weights(normal, area, covered, front):
+    """Fraction of its material's exitance each surface element emits, ``(N,) float64``.
+
+    An element whose piece holds a pixel-centre sample covers its voxel's
+    column and emits fully (every layer of a real surface has B = E
+    locally: furnaces stay exact); one without emits its area over the
+    column's, ``area / (1 / max|n_i|)``, at most 1.  Only the side the
+    mesh's faces point to emits: an emitter is one-sided.
+
+    normal : (N, 3) unit normals, area : (N,) voxel^2, covered, front : (N,) bool
+    (``workers.elements.Elements``).
+    """
+    column = voxel_area(normal)
+    weight = np.where(covered, 1.0, np.minimum(np.asarray(area, np.float64) / column, 1.0))
+    return np.where(front, weight, 0.0)
+
+
 def triangle_areas(triangles):
     """``(T,) float64`` area of each triangle of ``triangles (T, 3, 3)`` (world units^2)."""
     return 0.5 * np.linalg.norm(np.cross(triangles[:, 1] - triangles[:, 0], triangles[:, 2] - triangles[:, 0]), axis=1)

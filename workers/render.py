@@ -29,6 +29,7 @@ import numpy as np
 from numba import prange
 
 from workers.bundles import Octree, Shading
+from workers.elements import ANCHOR_SCALE
 from workers.jit import kernel
 from workers.octree import EMPTY, locate
 
@@ -199,16 +200,49 @@ def _hit_ids_kernel(octree, o, dirs):
     return out
 
 
+@kernel(inline="always")
+def _facing(first, count, normals, anchor, cell, o, d):
+    """The element of the hit voxel (elements ``first .. first + count[first] - 1``) that the ray sees.
+
+    The first along the ray of those that face it with the ray's origin in
+    front of their plane (as a visibility line meets an element,
+    ``workers.element_lines``); else the one that faces it most squarely.
+    Anchors are in 1/ANCHOR_SCALE voxel from the centre of ``cell``.
+    """
+    best = -1
+    best_t = 0.0
+    square = first
+    square_dot = np.inf
+    for f in range(first, first + count[first]):
+        dn = d[0] * normals[f, 0] + d[1] * normals[f, 1] + d[2] * normals[f, 2]
+        if dn < square_dot:
+            square_dot = dn
+            square = f
+        if dn >= 0.0:
+            continue
+        a0 = cell[0] + 0.5 + anchor[f, 0] / ANCHOR_SCALE
+        a1 = cell[1] + 0.5 + anchor[f, 1] / ANCHOR_SCALE
+        a2 = cell[2] + 0.5 + anchor[f, 2] / ANCHOR_SCALE
+        if (o[0] - a0) * normals[f, 0] + (o[1] - a1) * normals[f, 1] + (o[2] - a2) * normals[f, 2] <= 0.0:
+            continue
+        t = d[0] * a0 + d[1] * a1 + d[2] * a2
+        if best < 0 or t < best_t:
+            best = f
+            best_t = t
+    return best if best >= 0 else square
+
+
 @kernel
 def _shade(octree, o, d, shading, cell, out):
     """Cast one ray and write its filtered radiance (``shading``: a Shading) into ``out (3,)``."""
     children, depth, dims = octree
-    radiance, normals, background, radius, power = shading
-    leaf, t = _cast(octree, o, d, cell)
-    if leaf == EMPTY:
+    radiance, normals, background, radius, power, count, anchor = shading
+    first, t = _cast(octree, o, d, cell)
+    if first == EMPTY:
         for c in range(3):
             out[c] = background[c]
         return
+    leaf = _facing(first, count, normals, anchor, cell, o, d)
     px = o[0] + t * d[0]
     py = o[1] + t * d[1]
     pz = o[2] + t * d[2]
@@ -234,11 +268,8 @@ def _shade(octree, o, d, shading, cell, out):
                 z = cell[2] + dk
                 if z < 0 or z >= dims[2]:
                     continue
-                q, _, _, _, _ = locate(children, depth, x, y, z)
-                if q == EMPTY:
-                    continue
-                cosn = n0 * normals[q, 0] + n1 * normals[q, 1] + n2 * normals[q, 2]
-                if cosn <= 0.0:
+                q0, _, _, _, _ = locate(children, depth, x, y, z)
+                if q0 == EMPTY:
                     continue
                 ex = px - (x + 0.5)
                 ey = py - (y + 0.5)
@@ -246,11 +277,16 @@ def _shade(octree, o, d, shading, cell, out):
                 tent = 1.0 - math.sqrt(ex * ex + ey * ey + ez * ez) / radius
                 if tent <= 0.0:
                     continue
-                w = cosn**power * tent
-                acc0 += w * radiance[q, 0]
-                acc1 += w * radiance[q, 1]
-                acc2 += w * radiance[q, 2]
-                wsum += w
+                # each element of the voxel on the hit's side of the surface
+                for q in range(q0, q0 + count[q0]):
+                    cosn = n0 * normals[q, 0] + n1 * normals[q, 1] + n2 * normals[q, 2]
+                    if cosn <= 0.0:
+                        continue
+                    w = cosn**power * tent
+                    acc0 += w * radiance[q, 0]
+                    acc1 += w * radiance[q, 1]
+                    acc2 += w * radiance[q, 2]
+                    wsum += w
     if wsum > 0.0:
         out[0] = acc0 / wsum
         out[1] = acc1 / wsum
@@ -305,7 +341,7 @@ def hit_ids(children, depth, dims, origin, h, ray_origin, ray_dirs):
     return _hit_ids_kernel(octree, o, flat).reshape(shape)
 
 
-def render(octree, origin, h, radiance, normals, ray_origin, ray_dirs, background=(0, 0, 0)):
+def render(octree, origin, h, radiance, normals, ray_origin, ray_dirs, background=(0, 0, 0), count=None, anchor=None):
     """Render the voxel radiance seen by camera rays.
 
     Parameters
@@ -319,6 +355,9 @@ def render(octree, origin, h, radiance, normals, ray_origin, ray_dirs, backgroun
         Unit voxel normals (their sign only matters relative to neighbours).
     ray_origin : (3,) world; ray_dirs : (H, W, 3) world directions (nonzero).
     background : (3,) radiance of rays that leave the grid.
+    count, anchor : (N,) int32, (N, 3) int32, the surface elements of each
+        voxel (``pipeline.schema.ELEMENTS_COUNT``, ``ELEMENTS_ANCHOR``): a ray
+        sees the element of its voxel that faces it.  None: one element a voxel.
 
     Returns
     -------
@@ -333,5 +372,8 @@ def render(octree, origin, h, radiance, normals, ray_origin, ray_dirs, backgroun
     if rad.ndim != 2 or rad.shape[1] != 3 or nrm.shape != rad.shape:
         raise ValueError(f"radiance {rad.shape} and normals {nrm.shape} must both be (N, 3)")
     bg = np.asarray(background, np.float64).reshape(3)
-    out = _render_kernel(octree, o, flat, Shading(rad, nrm, bg, float(TENT_RADIUS), NORMAL_POWER))
+    n = len(rad)
+    count = np.ones(n, np.int32) if count is None else np.ascontiguousarray(count, np.int32)
+    anchor = np.zeros((n, 3), np.int32) if anchor is None else np.ascontiguousarray(anchor, np.int32)
+    out = _render_kernel(octree, o, flat, Shading(rad, nrm, bg, float(TENT_RADIUS), NORMAL_POWER, count, anchor))
     return out.reshape(shape + (3,))

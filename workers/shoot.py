@@ -49,6 +49,7 @@ from numba import prange
 from workers.buried import OPEN, PARTIAL, SEALED
 from workers.bundles import DirectionWeights, Octree, Shot, VoxelSet
 from workers.jit import index, kernel
+from workers.element_lines import element_hit
 from workers.lines import NO_DIRECTION, first_hit
 from workers.propagate import _escapes
 
@@ -218,6 +219,24 @@ class ShotScene(NamedTuple):
     offsets: np.ndarray  # (D, 3) int32
     wdir: np.ndarray  # (D,) float64
     scale: np.ndarray  # (N,) float64
+    elements: object = None  # ElementSet: the walk's surface elements shoot along their own lines
+
+
+@kernel(parallel=True)
+def shoot_element_lines(octree, el, offsets, ids):
+    """:func:`shoot_lines` for surface elements (``workers.element_lines.element_hit``): ``(M, D) int32``."""
+    nq = el.nq
+    m = ids.shape[0]
+    hits = np.full((m, offsets.shape[0]), NO_DIRECTION, np.int32)
+    for r in prange(m):
+        x = ids[r]
+        for d in range(offsets.shape[0]):
+            v0 = np.int64(offsets[d, 0])
+            v1 = np.int64(offsets[d, 1])
+            v2 = np.int64(offsets[d, 2])
+            if el.traced[x] and v0 * nq[x, 0] + v1 * nq[x, 1] + v2 * nq[x, 2] > 0:
+                hits[r, d] = element_hit(octree, el, x, (v0, v1, v2))
+    return hits
 
 
 def shoot_emitters(scene: ShotScene, emit, shot, buried, batch=SHOOT_BATCH):
@@ -237,8 +256,12 @@ def shoot_emitters(scene: ShotScene, emit, shot, buried, batch=SHOOT_BATCH):
     lines = 0
     for i in range(0, len(ids), batch):
         chunk = ids[i : i + batch]
-        hits = shoot_lines(scene.children, scene.depth, scene.dims, scene.ijk, scene.nq, scene.crease, scene.offsets,
-                           chunk)
+        if scene.elements is not None:
+            hits = shoot_element_lines(Octree(scene.children, scene.depth, scene.dims), scene.elements,
+                                       scene.offsets, chunk)
+        else:
+            hits = shoot_lines(scene.children, scene.depth, scene.dims, scene.ijk, scene.nq, scene.crease,
+                               scene.offsets, chunk)
         lines += int(np.count_nonzero(hits != NO_DIRECTION))
         sent += shot_irradiance(Shot(chunk, hits), DirectionWeights(scene.offsets, scene.wdir),
                                 VoxelSet(scene.ijk, scene.nq, scene.crease), scene.scale, emit, scene.area, buried, out)

@@ -29,6 +29,8 @@ interpolation of the corner normals), an area weight (a centre sample stands
 for ``1 / |n_d|`` voxel² of surface) and its triangle's material.
 """
 
+from typing import NamedTuple
+
 import numpy as np
 from numba import prange
 
@@ -461,7 +463,29 @@ def outline_edges(triangles):
     return ~shared
 
 
-def voxelize(triangles, corner_normals, triangle_material, material_priority, dims, with_centred=False):
+class VoxelSamples(NamedTuple):
+    """The voxelizer's samples, for the surface elements (``workers.elements``).
+
+    Fields
+    ------
+    starts : (V + 1,) int64, voxel v's samples are ``order[starts[v]:starts[v + 1]]``
+    order : (S,) int64 sample ids, by voxel (then material, then triangle)
+    triangle : (S,) int64 the triangle of each sample id
+    normal : (S, 3) float32 unit Phong normal
+    area : (S,) float64 the surface area it stands for, voxel^2 (each triangle's area spread over its samples)
+    centre : (S,) bool, a pixel-centre sample
+    """
+
+    starts: np.ndarray
+    order: np.ndarray
+    triangle: np.ndarray
+    normal: np.ndarray
+    area: np.ndarray
+    centre: np.ndarray
+
+
+def voxelize(triangles, corner_normals, triangle_material, material_priority, dims, with_centred=False,
+             with_samples=False):
     """Voxelize a triangle mesh into a surface voxel set with normals and materials.
 
     Parameters
@@ -500,6 +524,7 @@ def voxelize(triangles, corner_normals, triangle_material, material_priority, di
         Area of the voxel's material's surface inside it, in voxel^2: every
         triangle's area is spread over its samples, so the sum over voxels is
         the mesh area exactly.
+    samples : VoxelSamples, only if ``with_samples`` (after the others)
     share : (N,) float64, only if ``with_centred``
         Pixel share of the voxel's material's samples: 1 per pixel centre
         inside a triangle, 1/2 on an outline edge, the angle's share at an
@@ -599,6 +624,21 @@ def voxelize(triangles, corner_normals, triangle_material, material_priority, di
     ijk[:, 0] = vkeys // d12
     ijk[:, 1] = (vkeys // dims[2]) % dims[1]
     ijk[:, 2] = vkeys % dims[2]
+    out = (ijk, normal, material)
     if with_centred:
-        return ijk, normal, material, centred, spread, covered, share
-    return ijk, normal, material
+        out += (centred, spread, covered, share)
+    if with_samples:
+        out += (VoxelSamples(starts, order.astype(np.int64), tri_of.astype(np.int64), nrm, area_w, centre),)
+    return out
+
+
+def reorder_voxels(samples, order):
+    """``samples`` (VoxelSamples) with its voxels taken in ``order`` ``(V,)`` (a permutation of their indices)."""
+    starts = samples.starts
+    lengths = np.diff(starts)[order]
+    new_starts = np.zeros(len(order) + 1, np.int64)
+    np.cumsum(lengths, out=new_starts[1:])
+    # position p of the new order reads old position starts[order[v]] + (p - new_starts[v])
+    v_of = np.repeat(np.arange(len(order)), lengths)
+    old = starts[order][v_of] + (np.arange(int(new_starts[-1])) - new_starts[v_of])
+    return VoxelSamples(new_starts, samples.order[old], samples.triangle, samples.normal, samples.area, samples.centre)

@@ -26,6 +26,7 @@ from pipeline.stages.voxelize import Voxels
 from pipeline.stores import CheckpointWriter, JobDir, load_checkpoint, write_array
 from workers import jit
 from workers.accelerate import accelerator, contraction_bound, error_scale
+from workers.bundles import ElementSet
 from workers.emission import voxel_area
 from workers.propagate import direction_weights, weight_scales
 from workers.shoot import SMALL_EMITTER_VOXELS, ShotScene, shoot_emitters, shooters
@@ -184,8 +185,10 @@ def _shoot(vox, vis, wdir, scale, emit, rho, verbose):
     if not shot.any():
         return shot, emit, emit
     emit_kept = np.where(shot[:, None], 0.0, emit)
+    elements = (ElementSet(vox.ijk, vox.nq, vox.anchor, vox.count, vox.proxy, vox.traced)
+                if vis.method == "walk" else None)
     scene = ShotScene(vox.children, vox.depth, np.asarray(vox.grid.dims, np.int64), vox.ijk, vox.nq, vox.crease,
-                      voxel_area(vox.normal), vis.offsets, wdir, scale)
+                      voxel_area(vox.normal), vis.offsets, wdir, scale, elements)
     received, lines, share = shoot_emitters(scene, emit, shot, vis.buried)
     say(f"propagate    {int(np.count_nonzero(shot))} emitter voxels (open sides, or an emitter of under "
         f"{SMALL_EMITTER_VOXELS} voxels) shot their light along {lines} lines, "

@@ -32,7 +32,7 @@ def render_stage(config: JobConfig, job: JobDir, vox: Voxels, b: np.ndarray, ver
         origin, dirs = camera_rays(cam.position, cam.look_at, cam.up, cam.fov, cam.width, cam.height)
         img = render(
             Octree(vox.children, vox.depth, np.array(vox.grid.dims, np.int64)), np.array(vox.grid.origin), vox.grid.h,
-            radiance, vox.normal, origin, dirs, background,
+            radiance, vox.normal, origin, dirs, background, vox.count, vox.anchor,
         )
         write_exr(exr, img)
         write_png(png, tonemap(img))

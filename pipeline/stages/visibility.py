@@ -121,6 +121,10 @@ class TaskInputs(NamedTuple):
     crease: np.ndarray  # (N,) int8
     offsets: np.ndarray  # (D, 3) int32
     solid: np.ndarray  # (D,) float64
+    anchor: np.ndarray  # (N, 3) int32
+    count: np.ndarray  # (N,) int32
+    proxy: np.ndarray  # (N,) int32
+    traced: np.ndarray  # (N,) int8
 
 
 def method_for(name):
@@ -134,7 +138,8 @@ def method_for(name):
 def visibility_key(vox: Voxels, radius: float, method: str = "walk") -> str:
     """Content hash of everything the visibility store depends on: geometry, voxelization, R, method and its version."""
     m = method_for(method)
-    return digest(f"{m.name}-{m.version}", vox.ijk, vox.nq, vox.crease, tuple(vox.grid.dims), float(radius))
+    return digest(f"{m.name}-{m.version}", vox.ijk, vox.nq, vox.crease, vox.anchor, vox.count, vox.proxy, vox.traced,
+                  tuple(vox.grid.dims), float(radius))
 
 
 def shard_ranges(n, shard_voxels):
@@ -316,6 +321,10 @@ def task_inputs(method, store_path, key):
         np.asarray(group[schema.VOXELS_CREASE.name][...]),
         np.asarray(group[schema.DIRECTIONS_OFFSET.name][...]),
         np.asarray(group[schema.DIRECTIONS_SOLID_ANGLE.name][...], np.float64),
+        np.asarray(group[schema.ELEMENTS_ANCHOR.name][...]),
+        np.asarray(group[schema.ELEMENTS_COUNT.name][...]),
+        np.asarray(group[schema.ELEMENTS_PROXY.name][...]),
+        np.asarray(group[schema.ELEMENTS_TRACED.name][...]),
     )
     inputs = method.prepare(common, group)
     _TASK_INPUTS["entry"] = ((method.name, store_path, key), inputs)

@@ -12,9 +12,12 @@ from pipeline.config import JobConfig
 from pipeline.progress import say
 from pipeline.scene import load_scene
 from pipeline.stores import JobDir, write_array
+from workers.element_lines import leaf_elements
+from workers.elements import build_elements, with_neighbour_samples
 from workers.emission import (
     crease_flags,
     crease_voxel_normals,
+    element_emission_weights,
     emission_weights,
     emitter_rims,
     thin_counts,
@@ -23,18 +26,28 @@ from workers.emission import (
 from workers.grid import Grid, grid_for_bounds
 from workers.lines import NORMAL_SCALE, quantize_normals
 from workers.octree import build_octree, depth_for, morton_order
-from workers.voxelize import voxelize
+from workers.voxelize import reorder_voxels, voxelize
 
 
 @dataclass(frozen=True)
 class Voxels:
-    """The voxelized scene, in memory.
+    """The voxelized scene, in memory: its N surface elements (ids are rows) and their V voxels.
 
-    ijk : (N, 3) int32, normal : (N, 3) float32, nq : (N, 3) int32,
-    crease : (N,) int8, material : (N,) int32, children : octree, depth : int, grid : Grid,
+    With the walk a voxel holds one element per side of each distinct surface
+    in it (``workers.elements``); with the parallel lines, one (N = V).
+
+    ijk : (N, 3) int32, the element's voxel; normal : (N, 3) float32, nq : (N, 3) int32,
+    crease : (N,) int8, material : (N,) int32, children : octree (its leaves
+    hold each voxel's first element), depth : int, grid : Grid,
     reflectance / exitance : (M, 3) float64 per material.
     emission_weight : (N,) float64, fraction of its material's exitance each
-        voxel emits (see ``workers.emission.emission_weights``).
+        element emits (see ``workers.emission``).
+    anchor : (N, 3) int32, where its lines start (1/ANCHOR_SCALE voxel from the voxel's centre),
+    count : (N,) int32, at a voxel's first element its number of elements,
+    proxy : (N,) int32, the element a line that meets it sees,
+    traced : (N,) int8, 1 where the element's lines are traced,
+    surface : (N,) int32, the connected surface it belongs to (``pipeline.scene.Scene``),
+    area : (N,) float64, its piece's area in its voxel, voxel^2 (0 with the parallel lines).
     """
 
     ijk: np.ndarray
@@ -49,10 +62,21 @@ class Voxels:
     reflectance: np.ndarray
     exitance: np.ndarray
     emission_weight: np.ndarray
+    anchor: np.ndarray = None
+    count: np.ndarray = None
+    proxy: np.ndarray = None
+    traced: np.ndarray = None
+    surface: np.ndarray = None
+    area: np.ndarray = None
 
     @property
     def n(self):
         return int(self.ijk.shape[0])
+
+    @property
+    def voxels(self):
+        """V, the number of voxels."""
+        return int(np.count_nonzero(self.count))
 
 
 def voxelize_stage(config: JobConfig, job: JobDir, verbose=True, scene=None) -> Voxels:
@@ -70,6 +94,13 @@ def voxelize_stage(config: JobConfig, job: JobDir, verbose=True, scene=None) -> 
     tri_grid = grid.to_grid(scene.triangles)
     # emitters win voxels they share with a coplanar surface (the Cornell light in its ceiling)
     priority = (exitance.max(axis=1) > 0).astype(np.int32)
+    if config.visibility.method == "walk":
+        vox = _elements(scene, grid, depth, tri_grid, priority, names, reflectance, exitance)
+        _write(job, vox)
+        say(f"voxelize     {len(scene.triangles)} triangles -> {vox.n} surface elements in {int(vox.voxels)} voxels, "
+            f"grid {grid.dims[0]}x{grid.dims[1]}x{grid.dims[2]}, voxel {grid.h:.4g} world units, octree "
+            f"{len(vox.children)} nodes", verbose)
+        return vox
     ijk, normal, material, centred, spread, covered, share = voxelize(
         tri_grid, scene.corner_normals, scene.triangle_material, priority, np.array(grid.dims), with_centred=True,
     )
@@ -84,8 +115,10 @@ def voxelize_stage(config: JobConfig, job: JobDir, verbose=True, scene=None) -> 
                               rim_area=rim_area)
     order = morton_order(ijk)
     ijk, normal, material, weight, crease = ijk[order], normal[order], material[order], weight[order], crease[order]
+    n = len(ijk)
     vox = Voxels(ijk, normal, quantize_normals(normal), crease, material, build_octree(ijk, depth), depth, grid,
-                 tuple(names), reflectance, exitance, weight)
+                 tuple(names), reflectance, exitance, weight, np.zeros((n, 3), np.int32), np.ones(n, np.int32),
+                 np.arange(n, dtype=np.int32), np.ones(n, np.int8), np.zeros(n, np.int32), np.zeros(n))
     _write(job, vox)
     say(
         f"voxelize     {len(scene.triangles)} triangles -> {vox.n} surface voxels, grid {grid.dims[0]}x{grid.dims[1]}x"
@@ -93,6 +126,24 @@ def voxelize_stage(config: JobConfig, job: JobDir, verbose=True, scene=None) -> 
         verbose,
     )
     return vox
+
+
+def _elements(scene, grid, depth, tri_grid, priority, names, reflectance, exitance):
+    """The scene's surface elements (``workers.elements``) as Voxels, in the voxels' Morton order."""
+    ijk, _, _, samples = voxelize(tri_grid, scene.corner_normals, scene.triangle_material, priority,
+                                  np.array(grid.dims), with_samples=True)
+    order = morton_order(ijk)
+    samples = with_neighbour_samples(reorder_voxels(samples, order), tri_grid, scene.corner_normals, ijk[order])
+    el = build_elements(tri_grid, samples, scene.triangle_surface, scene.triangle_material, scene.surface_closed,
+                        ijk[order])
+    count = np.zeros(len(el.voxel), np.int32)
+    count[el.first[:-1][np.diff(el.first) > 0]] = np.diff(el.first)[np.diff(el.first) > 0]
+    children = leaf_elements(build_octree(el.voxel_ijk, depth), el.first)
+    weight = np.where(el.hidden, 0.0, element_emission_weights(el.normal, el.area, el.covered, el.front))
+    return Voxels(np.ascontiguousarray(el.voxel_ijk[el.voxel]), el.normal, quantize_normals(el.normal),
+                  np.zeros(len(el.voxel), np.int8), el.material, children, depth, grid, tuple(names), reflectance,
+                  exitance, weight, el.anchor, count, el.proxy,
+                  ((el.proxy == np.arange(len(el.proxy))) & ~el.hidden).astype(np.int8), el.object, el.area)
 
 
 def _write(job, vox):
@@ -117,6 +168,12 @@ def _write(job, vox):
     write_array(group, schema.MATERIALS_EXITANCE, vox.exitance)
     write_array(group, schema.VOXELS_EMISSION_WEIGHT, vox.emission_weight)
     write_array(group, schema.OCTREE_CHILDREN, vox.children)
+    write_array(group, schema.ELEMENTS_ANCHOR, vox.anchor)
+    write_array(group, schema.ELEMENTS_COUNT, vox.count)
+    write_array(group, schema.ELEMENTS_PROXY, vox.proxy)
+    write_array(group, schema.ELEMENTS_TRACED, vox.traced)
+    write_array(group, schema.ELEMENTS_SURFACE, vox.surface)
+    write_array(group, schema.ELEMENTS_AREA, vox.area)
 
 
 def _warn_thin_surfaces(config, counts, names):

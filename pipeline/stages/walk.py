@@ -1,6 +1,7 @@
-"""The walk: one integer line through the octree per voxel and front direction (``[visibility] method = "walk"``).
+"""The walk: one integer line through the octree per surface element and front direction (``[visibility] method = "walk"``).
 
-Shards are ranges of voxels; each writes its rows of ``visibility/hits``
+The lines start at each element's anchor and meet the element that faces
+them (``workers.element_lines``).  Shards are ranges of elements; each writes its rows of ``visibility/hits``
 (N, W) and its voxels' back-hit weights, row 0 of ``visibility/back_weight``.
 The propagation sweeps the rows chunk by chunk (``pipeline.stages.sweeps.
 rows_sweep``).  See ``pipeline.stages.visibility`` for the interface.
@@ -20,8 +21,9 @@ from pipeline.stages.sweeps import rows_sweep
 from pipeline.stages.visibility import ShardPlan, open_for_shard, shard_ranges
 from pipeline.stores import create_back_weight, create_visibility
 from workers.buried import back_weight_rows
-from workers.bundles import Octree, VoxelSet
-from workers.visibility import front_counts, trace_rows
+from workers.bundles import ElementSet, Octree
+from workers.element_lines import trace_element_rows
+from workers.visibility import front_counts
 
 
 class WalkLayout(NamedTuple):
@@ -34,9 +36,9 @@ class WalkMethod:
     """The visibility method of ``visibility/hits`` (interface in ``pipeline.stages.visibility``)."""
 
     name = "walk"
-    # Bump when the line walk or its own-surface rule changes: stores traced
-    # by another version are not reused.
-    version = 6
+    # Bump when the line walk or its element rules change: stores traced by
+    # another version are not reused.
+    version = 7
     main = schema.VISIBILITY_HITS
     # the arrays of its store that the shards write (each shard its own chunks)
     arrays = (schema.VISIBILITY_HITS, schema.VISIBILITY_BACK_WEIGHT)
@@ -63,7 +65,7 @@ class WalkMethod:
         create_back_weight(group, 1, vox.n, spec.chunk_voxels, key)
 
     def summary(self, plan, spec, vox, offsets):
-        return (f"visibility   N={vox.n} voxels, |Sigma_R|={len(offsets)} (R={spec.radius}), {plan.extra['lines']} lines, "
+        return (f"visibility   N={vox.n} elements, |Sigma_R|={len(offsets)} (R={spec.radius}), {plan.extra['lines']} lines, "
                 f"{plan.total} shards of {spec.shard_voxels}")
 
     def prepare(self, inputs, group):
@@ -72,7 +74,8 @@ class WalkMethod:
     def trace(self, store_path, key, shard, args, inputs, threads):
         start, stop, width = args
         t = inputs
-        hits = trace_rows(Octree(t.children, t.depth, t.dims), VoxelSet(t.ijk, t.nq, t.crease), t.offsets, start, stop, width)
+        hits = trace_element_rows(Octree(t.children, t.depth, t.dims),
+                                  ElementSet(t.ijk, t.nq, t.anchor, t.count, t.proxy, t.traced), t.offsets, start, stop, width)
         back = back_weight_rows(hits, start, t.nq, t.offsets, t.solid)
         arr = open_for_shard(store_path, schema.VISIBILITY_HITS, key, shard)
         back_arr = open_for_shard(store_path, schema.VISIBILITY_BACK_WEIGHT, key, shard)
