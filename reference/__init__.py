@@ -25,6 +25,7 @@ Modules, by concept:
 * :mod:`reference.files`: stored references (.npz) and the scene hash they carry.
 * :mod:`reference.job`: reading a finished job's store.
 * :mod:`reference.scenes`: analytic and small test scenes shared by tests and benches.
+* :mod:`reference.sealed`: leak scenes (sealed rooms under a sky, thin walls, flipped sheets) and their masks.
 """
 
 from .compare import (
