@@ -16,9 +16,10 @@ R = 8 at resolution 24 and 12 above:
   (:func:`reference.sealed.interior`): how many differ, the largest
   |B_sky - B_0| over the sky's exitance and over the room's median B_0, and
   whether B is bit-identical (the target).
-* **Thin walls** (:func:`reference.sealed.thin_wall_room`): a wall 1/2 and
-  1/4 of a voxel thick, lit on one side: the largest B on the dark side
-  (target: exactly 0) and the smallest on the lit side.
+* **Thin walls** (:func:`reference.sealed.thin_wall_room`): a wall 1/2,
+  1/4 and 2 voxels thick, lit on one side: the largest B on the dark side
+  (target: exactly 0) and the smallest on the lit side.  The room's own
+  surfaces run on inside the wall, so the 2-voxel wall measures the contact.
 * **Flipped sheets**: an open floor under a light
   (:func:`reference.sealed.flipped_sheet`) and the sealed office with its
   floor quad flipped, each against the same scene unflipped: the largest
@@ -145,9 +146,10 @@ def main(quick, write):
                 for method in METHODS:
                     say(office_row(name, kw, res, method, address))
         say()
-        say("### A wall thinner than a voxel, lit on one side")
+        say("### A wall lit on one side")
         say()
-        say("Target: dark side exactly 0.")
+        say("½ and ¼ voxel thick: both sides in one voxel layer; 2 voxels: the sides apart, but the room's floor, "
+            "ceiling and side walls run on inside the wall (a contact). Target: dark side exactly 0.")
         say()
         say("| thickness (voxels) | resolution | R | method | elements | voxels | dark elements | dark > 0 | "
             "dark max B W/m² | lit min B W/m² | exactly 0 | job s |")

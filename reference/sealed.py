@@ -122,6 +122,10 @@ def sealed_office(directory, *, one_mesh=False, box_on_floor=True, tilt_deg=0.0,
         the room); separate quads only, since the pipeline rewinds a closed
         mesh's odd faces.
 
+    The meshes are PLY files of float32 vertices: corners the quads share are
+    the same numbers in each, and tilted, the box's bottom lies in the floor's
+    plane to about 1e-7 m.
+
     The light is a 1.2 x 0.6 panel 5 cm under the ceiling (y = 2.95), centred,
     facing down, exitance :data:`LIGHT_EXITANCE`.  Materials, grey: ``wall``
     (the walls, or the whole room as one mesh), ``floor`` and ``ceiling``
