@@ -25,7 +25,6 @@ these builders and masks.  Masks read the store through the
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 import numpy as np
@@ -96,10 +95,6 @@ def box_quads(bounds, inward):
     return np.array(faces)
 
 
-def _flip(faces):
-    return np.asarray(faces)[:, ::-1]
-
-
 # ----------------------------------------------------------------------------
 # scenes
 
@@ -112,7 +107,7 @@ def sealed_office(directory, *, one_mesh=False, box_on_floor=True, tilt_deg=0.0,
     directory : where the meshes are written (PLY, one file per object).
     one_mesh : the room as one closed mesh (12 triangles, normals inward)
         instead of six separate quads (walls, floor, ceiling), each its own
-        object that shares no edge with the others.
+        object: they meet at the room's edges, but no mesh connects them.
     box_on_floor : a closed 0.8 m cube (:data:`BOX`, outward normals) whose
         bottom face lies in the floor's plane: a contact.
     tilt_deg : the whole scene rotated by this angle (degrees) about the
@@ -136,7 +131,7 @@ def sealed_office(directory, *, one_mesh=False, box_on_floor=True, tilt_deg=0.0,
                          "flip_floor needs separate quads")
     d = Path(directory)
     d.mkdir(parents=True, exist_ok=True)
-    lo, hi = ROOM
+    hi = ROOM[1]
     place = lambda pts: to_world(pts, tilt_deg)
     objects = []
     materials = {"wall": dict(GREY), "light": dict(LIGHT)}
@@ -149,7 +144,8 @@ def sealed_office(directory, *, one_mesh=False, box_on_floor=True, tilt_deg=0.0,
         quads[2] = quads[2][::-1]
     if one_mesh:
         vertices = place(quads.reshape(-1, 3))
-        faces = np.array([[4 * q, 4 * q + 1, 4 * q + 2] for q in range(6)] + [[4 * q, 4 * q + 2, 4 * q + 3] for q in range(6)])
+        q = 4 * np.arange(6)[:, None]
+        faces = np.vstack([q + [0, 1, 2], q + [0, 2, 3]])  # each quad's two triangles, as quad() winds them
         # merge the corners the quads share, so the room is one closed, connected mesh
         mesh = trimesh.Trimesh(vertices, faces, process=True)
         assert mesh.is_watertight
@@ -206,7 +202,8 @@ def thin_wall_room(directory, thickness_voxels, resolution):
         {"mesh": str(quad(d / "lamp.ply", [[0.2, 0.99, 0.2], [0.6, 0.99, 0.2], [0.6, 0.99, 0.6], [0.2, 0.99, 0.6]])),
          "material": "lamp"},
     ]
-    materials = {"white": dict(GREY), "partition": dict(GREY), "lamp": {"reflectance": [0.0] * 3, "exitance": [10.0] * 3}}
+    materials = {"white": dict(GREY), "partition": dict(GREY),
+                 "lamp": {"reflectance": [0.0] * 3, "exitance": [10.0] * 3}}
     return objects, materials
 
 

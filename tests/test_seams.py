@@ -67,7 +67,8 @@ def test_office_faces_point_the_right_way(tmp_path, case):
         elif o["material"] == "box":
             box_centre = sealed.BOX.mean(axis=0)
             assert (((p - box_centre) * n).sum(axis=1) > 0).all()
-            assert sealed.to_room(mesh.vertices, np.zeros_like(mesh.vertices), tilt)[0][:, 1].min() == pytest.approx(0.0, abs=1e-6)
+            bottom = sealed.to_room(mesh.vertices, np.zeros_like(mesh.vertices), tilt)[0][:, 1].min()
+            assert bottom == pytest.approx(0.0, abs=1e-6)  # in the floor's plane (float32 vertices)
         else:
             assert (out < 0).all(), o["mesh"]
         if tilt:
@@ -190,7 +191,8 @@ def _thin_wall(tmp_path, thickness, method, resolution=48):
 
 
 @slow
-@pytest.mark.parametrize("thickness, method", [pytest.param(t, m, marks=LEAKS) for t in (0.5, 0.25, 2.0) for m in METHODS])
+@pytest.mark.parametrize("thickness, method",
+                         [pytest.param(t, m, marks=LEAKS) for t in (0.5, 0.25, 2.0) for m in METHODS])
 def test_wall_lit_on_one_side_is_black_on_the_other(tmp_path, thickness, method):
     # 1/2 and 1/4 voxel: both sides in one voxel layer.  2 voxels: the sides apart, but the
     # room's floor, ceiling and side walls run on inside the wall (a contact) and carry light under it
