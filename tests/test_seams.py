@@ -11,11 +11,11 @@ measures the same at larger resolutions and writes ``docs/seams.md``):
   the other;
 * an open floor sheet gives the same B (1e-6) with its faces flipped.
 
-Today a voxel holds one surface element, so every one of those fails and is
-a strict xfail (it starts failing the day it is fixed: take the mark off).
-The control (an open room does see the sky) passes today and must keep
-passing.  The builders' geometry is
-checked in the fast tier.
+The walk traces surface elements (``workers.elements``) and passes them all.
+The parallel lines still hold one element per voxel, so their cases are
+strict xfails (each starts failing the day it is fixed: take the mark off).
+The control (an open room does see the sky) must keep passing.  The
+builders' geometry is checked in the fast tier.
 """
 
 import numpy as np
@@ -28,7 +28,12 @@ from reference import sealed
 # a box on a floor and a wall thinner than a voxel put opposite faces in one voxel: said once a job, expected here
 pytestmark = pytest.mark.filterwarnings("ignore:.*point opposite ways:UserWarning")
 slow = pytest.mark.slow
-LEAKS = pytest.mark.xfail(strict=True, reason="one voxel holds one surface element (issue 21)")
+LEAKS = pytest.mark.xfail(strict=True, reason="the parallel lines keep one surface element per voxel (issue 21)")
+
+
+def marks(method):
+    """The walk traces surface elements; the parallel lines' voxels still leak (a strict xfail)."""
+    return () if method == "walk" else (LEAKS,)
 
 RESOLUTION, RADIUS = 24, 8
 OFFICES = {
@@ -151,8 +156,8 @@ def office(tmp_path_factory):
 
 @slow
 @pytest.mark.parametrize("case, resolution, method",
-                         [pytest.param(c, RESOLUTION, m, marks=LEAKS) for c in OFFICES for m in METHODS]
-                         + [pytest.param(c, 48, m, marks=LEAKS) for c in ("box", "tilted17") for m in METHODS])
+                         [pytest.param(c, RESOLUTION, m, marks=marks(m)) for c in OFFICES for m in METHODS]
+                         + [pytest.param(c, 48, m, marks=marks(m)) for c in ("box", "tilted17") for m in METHODS])
 def test_sealed_room_does_not_see_the_sky(office, case, resolution, method):
     black, bright = office(case, resolution, method)
     kw = OFFICES[case]
@@ -192,7 +197,7 @@ def _thin_wall(tmp_path, thickness, method, resolution=48):
 
 @slow
 @pytest.mark.parametrize("thickness, method",
-                         [pytest.param(t, m, marks=LEAKS) for t in (0.5, 0.25, 2.0) for m in METHODS])
+                         [pytest.param(t, m, marks=marks(m)) for t in (0.5, 0.25, 2.0) for m in METHODS])
 def test_wall_lit_on_one_side_is_black_on_the_other(tmp_path, thickness, method):
     # 1/2 and 1/4 voxel: both sides in one voxel layer.  2 voxels: the sides apart, but the
     # room's floor, ceiling and side walls run on inside the wall (a contact) and carry light under it
@@ -211,7 +216,7 @@ def test_wall_lit_on_one_side_is_black_on_the_other(tmp_path, thickness, method)
 
 
 @slow
-@pytest.mark.parametrize("method", [pytest.param(m, marks=LEAKS) for m in METHODS])
+@pytest.mark.parametrize("method", [pytest.param(m, marks=marks(m)) for m in METHODS])
 def test_flipped_sheet_gives_the_same_radiosity(tmp_path, method):
     stores = []
     for flip in (False, True):

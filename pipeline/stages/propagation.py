@@ -75,7 +75,7 @@ def propagation_key(vox: Voxels, vis: Visibility, config: JobConfig, shot: np.nd
         "propagation", PROPAGATION_VERSION, vis.key, vox.material, vox.reflectance, vox.exitance, vox.emission_weight,
         config.scene.background, p.method, p.normalize_weights, p.extrapolate, p.anderson, p.direction_weights,
         # an array part of its own: digest hashes arrays by their bytes
-        shot_ids,
+        shot_ids, np.flatnonzero(vis.unseen) if vis.unseen is not None else np.zeros(0, np.int64),
     )
 
 
@@ -85,6 +85,8 @@ def propagation_stage(config: JobConfig, job: JobDir, vox: Voxels, vis: Visibili
     n = vox.n
     emit = vox.exitance[vox.material] * vox.emission_weight[:, None] if n else np.zeros((0, 3))
     rho = vox.reflectance[vox.material] if n else np.zeros((0, 3))
+    if vis.unseen is not None:
+        rho = np.where(vis.unseen[:, None], 0.0, rho)  # what they reflect reaches nothing
     jit.set_threads(os.cpu_count())
     solid = direction_solid_angles(vis.offsets, vis.solid_angle, p.direction_weights)
     scale, sums = weight_scales(vox.nq, vis.offsets, solid, p.normalize_weights)

@@ -81,7 +81,10 @@ class Visibility:
     method's own part (``pipeline.stages.walk.WalkLayout`` or
     ``pipeline.stages.parallel.LinesLayout``), chunks : the shards'
     manifests, ``{array name: {chunk key: (entry, shard)}}``, against which
-    the sweeps check every chunk they read (``pipeline.chunks.ChunkSource``).
+    the sweeps check every chunk they read (``pipeline.chunks.ChunkSource``),
+    unseen (N,) bool : the elements that no element or camera sees (the
+    outer sides of a closed room): they reflect nothing
+    (:func:`unseen_elements`), or None.
     """
 
     key: str
@@ -94,6 +97,7 @@ class Visibility:
     buried: np.ndarray
     layout: Any
     chunks: dict = field(default_factory=dict)
+    unseen: Any = None
 
 
 @dataclass(frozen=True)
@@ -189,8 +193,37 @@ def visibility_stage(config: JobConfig, job: JobDir, vox: Voxels, client, verbos
         for array, entries in new.items():
             chunks.setdefault(array, {}).update(entries)
     layout, back = method.open(job, vox, plan)
+    unseen = unseen_elements(job, vox, config.cameras) if method.name == "walk" else None
     return Visibility(key, method.name, offsets, solid, not todo, plan.total, len(todo),
-                      _buried(job, vox, offsets, solid, back), layout, chunks)
+                      _buried(job, vox, offsets, solid, back), layout, chunks, unseen)
+
+
+def unseen_elements(job, vox, cameras):
+    """``(N,) bool``: the elements that nothing sees.
+
+    No element's line meets such an element and no camera ray meets its
+    voxel: the outer sides of a closed room, the back of a panel on the
+    scene's boundary.  What they reflect reaches no output, so the sweeps
+    give them none (their B is their own emission), their light does not
+    enter the stopping rule or the extrapolation, and a bright sky on them
+    moves nothing inside.
+    """
+    from workers.render import camera_rays, hit_ids
+
+    hits = job.open_store()[schema.VISIBILITY_HITS.name]
+    n = vox.n
+    seen = np.zeros(n, bool)
+    step = max(1, hits.chunks[0])
+    for a in range(0, n, step):
+        rows = np.asarray(hits[a : a + step])
+        seen[np.unique(rows[rows >= 0])] = True
+    for cam in cameras:
+        origin, dirs = camera_rays(cam.position, cam.look_at, cam.up, cam.fov, cam.width, cam.height)
+        ids = hit_ids(vox.children, vox.depth, np.array(vox.grid.dims, np.int64), np.array(vox.grid.origin),
+                      vox.grid.h, origin, dirs)
+        for f in np.unique(ids[ids >= 0]):
+            seen[f : f + vox.count[f]] = True  # each element of the voxel a ray meets
+    return ~seen
 
 
 def _existing(group, method):
