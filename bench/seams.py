@@ -70,7 +70,8 @@ def office_row(name, kw, resolution, method, scheduler):
         t0 = time.perf_counter()
         objects, materials = sealed.sealed_office(tmp, **kw)
         black, bright, _ = sealed.sealed_job(tmp, objects, materials, resolution=resolution,
-                                             radius=radius_at(resolution), visibility=method, scheduler=scheduler)
+                                             radius=radius_at(resolution), visibility=method, scheduler=scheduler,
+                                             cameras=[sealed.office_camera(kw.get("tilt_deg", 0.0))])
         seconds = time.perf_counter() - t0
     mask = sealed.interior(black, kw.get("tilt_deg", 0.0), box=sealed.BOX if kw.get("box_on_floor", True) else None)
     f = sealed.sky_leak(black, bright, mask)

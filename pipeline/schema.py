@@ -165,6 +165,9 @@ ELEMENTS_PROXY = _spec("elements/proxy", "int32", ("N",), "index",
 ELEMENTS_TRACED = _spec("elements/traced", "int8", ("N",), "1",
                         "1 for an element whose lines are traced; 0 where its piece only touches its voxel's cube "
                         "or it is pressed against another surface (it gets no light)")
+ELEMENTS_FRONT = _spec("elements/front", "int8", ("N",), "1",
+                       "1 for the side the mesh's faces point to (an emitter emits from it), 0 for the other side "
+                       "of an open surface")
 ELEMENTS_SURFACE = _spec("elements/surface", "int32", ("N",), "index",
                          "the connected surface of each element (a mesh file's triangles joined by shared edges)")
 ELEMENTS_AREA = _spec("elements/area", "float64", ("N",), "voxel^2",
@@ -178,7 +181,7 @@ ARRAYS = {
         VOXELS_EMISSION_WEIGHT, MATERIALS_REFLECTANCE, MATERIALS_EXITANCE, OCTREE_CHILDREN, DIRECTIONS_OFFSET,
         DIRECTIONS_SOLID_ANGLE, VISIBILITY_HITS, VISIBILITY_PAIRS, VISIBILITY_LINES, VISIBILITY_LINE_COUNTS,
         VISIBILITY_LINE_HEADS, VISIBILITY_BACK_WEIGHT, VISIBILITY_BURIED, ELEMENTS_ANCHOR, ELEMENTS_COUNT,
-        ELEMENTS_PROXY, ELEMENTS_TRACED, ELEMENTS_SURFACE, ELEMENTS_AREA, RADIOSITY_B,
+        ELEMENTS_PROXY, ELEMENTS_TRACED, ELEMENTS_FRONT, ELEMENTS_SURFACE, ELEMENTS_AREA, RADIOSITY_B,
     )
 }
 

@@ -386,6 +386,8 @@ def _store_arrays(job):
         "normal": g[schema.VOXELS_NORMAL.name][...].astype(np.float64),
         "material": g[schema.VOXELS_MATERIAL.name][...],
         "b": g[schema.RADIOSITY_B.name][...].astype(np.float64),
+        # the sides the meshes' faces point to: the receivers' and the sphere's inner sides
+        "front": g[schema.ELEMENTS_FRONT.name][...].astype(bool),
     }
 
 
@@ -415,7 +417,7 @@ def _planar_receiver_measure(axis, inside):
 
     def measure(job):
         s = _store_arrays(job)
-        sel = s["material"] == s["names"].index("receiver")
+        sel = (s["material"] == s["names"].index("receiver")) & s["front"]
         b = s["b"][sel, 0] / (RHO_RECEIVER * E_EMITTER)
         w = planar_weights(s["pos"][sel][:, other], s["h"], inside)
         return {"F": float((w * b).sum() / w.sum())}, {"F voxel mean": float(b.mean()), "receiver voxels": int(sel.sum())}
@@ -616,14 +618,14 @@ def sphere_bands(directory, rho=0.5, bands=((0.5, 1.0), (-0.5, 0.0), (-1.0, 0.25
         w = column_weights(s["normal"])
         out, extra = {}, {}
         for _, name in objects:
-            sel = s["material"] == s["names"].index(name)
+            sel = (s["material"] == s["names"].index(name)) & s["front"]
             out[name] = float((w[sel] * s["b"][sel, 0]).sum() / w[sel].sum())
             extra[f"{name} voxel mean"] = float(s["b"][sel, 0].mean())
         # pointwise: every voxel against its own band's exact value
         exact_per_voxel = np.array([exact[s["names"][m]] for m in s["material"]])
-        rel = np.abs(s["b"][:, 0] / exact_per_voxel - 1)
+        rel = np.abs(s["b"][:, 0] / exact_per_voxel - 1)[s["front"]]
         extra["pointwise max"] = float(rel.max())
-        extra["pointwise rms"] = float(np.sqrt((w * rel**2).sum() / w.sum()))
+        extra["pointwise rms"] = float(np.sqrt((w[s["front"]] * rel**2).sum() / w[s["front"]].sum()))
         extra["background hits"] = int((visibility_rows(s["g"]) == -1).sum())
         if transport_only:
             # the same store solved with every voxel emitting its material's full E
@@ -631,7 +633,7 @@ def sphere_bands(directory, rho=0.5, bands=((0.5, 1.0), (-0.5, 0.0), (-1.0, 0.25
             b1 = repropagate(job, e_full, np.full(len(e_full), rho))
             tr = {}
             for _, name in objects:
-                sel = s["material"] == s["names"].index(name)
+                sel = (s["material"] == s["names"].index(name)) & s["front"]
                 tr[name] = float((w[sel] * b1[sel]).sum() / w[sel].sum())
             extra["transport only"] = tr
             extra["transport only error"] = max(abs(tr[k] / exact[k] - 1) for k in tr)

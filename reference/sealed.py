@@ -236,12 +236,26 @@ def flipped_sheet(directory, flip):
 # running and reading
 
 
+def office_camera(tilt_deg=0.0, bounds=ROOM):
+    """A ``[[cameras]]`` table inside the office, at its centre looking at a wall (32 x 32 pixels).
+
+    A job with a camera leaves out what no output sees: the office's outer
+    sides, which a sky lights (``pipeline.stages.visibility.unseen_elements``).
+    """
+    c = room_centre(bounds)
+    at = to_world(np.array([c + (1.0, -0.3, 0.4)]), tilt_deg, bounds)[0]
+    up = np.array([0.0, 1.0, 0.0]) @ rotation(tilt_deg).T
+    return {"name": "inside", "position": [float(x) for x in c], "look_at": [float(x) for x in at],
+            "up": [float(x) for x in up], "fov": 90.0, "width": 32, "height": 32}
+
+
 def job_config(directory, objects, materials, *, resolution=24, radius=8, visibility="walk", background=0.0,
-               name="job", tolerance=1e-4, max_iterations=400, workers=1):
+               name="job", tolerance=1e-4, max_iterations=400, workers=1, cameras=()):
     """The :class:`pipeline.config.JobConfig` of a scene: the tests' settings, ``[scene] background`` uniform grey.
 
     background : exitance of the background (W/m^2, all three channels).
     visibility : "walk" (Gauss-Seidel sweeps) or "parallel" (Jacobi sweeps).
+    cameras : ``[[cameras]]`` tables (:func:`office_camera`).
     """
     raw = {
         "objects": objects,
@@ -253,6 +267,8 @@ def job_config(directory, objects, materials, *, resolution=24, radius=8, visibi
                         "max_iterations": int(max_iterations), "tolerance": float(tolerance)},
         "cluster": {"workers": int(workers)},
     }
+    if cameras:
+        raw["cameras"] = list(cameras)
     return parse_config(raw, Path(directory) / f"{name}.toml")
 
 

@@ -148,7 +148,8 @@ def office(tmp_path_factory):
             d = tmp_path_factory.mktemp(f"office-{case}-{resolution}-{method}")
             objects, materials = sealed.sealed_office(d, **OFFICES[case])
             runs[key] = sealed.sealed_job(d, objects, materials, resolution=resolution, radius=RADIUS,
-                                          visibility=method)[:2]
+                                          visibility=method,
+                                          cameras=[sealed.office_camera(OFFICES[case].get("tilt_deg", 0.0))])[:2]
         return runs[key]
 
     return get
@@ -176,7 +177,8 @@ def test_an_open_room_sees_the_sky(tmp_path):
     objects, materials = sealed.sealed_office(tmp_path, box_on_floor=False)
     objects = [o for o in objects if o["material"] != "ceiling"]
     materials.pop("ceiling")
-    black, bright, _ = sealed.sealed_job(tmp_path, objects, materials, resolution=RESOLUTION, radius=RADIUS)
+    black, bright, _ = sealed.sealed_job(tmp_path, objects, materials, resolution=RESOLUTION, radius=RADIUS,
+                                         cameras=[sealed.office_camera()])
     f = sealed.sky_leak(black, bright, sealed.interior(black, box=None))
     assert f["interior"] > 1000 and not f["identical"]
     assert f["differ"] > 0.9 * f["interior"] and f["of_sky"] > 0.05

@@ -70,6 +70,8 @@ class Elements(NamedTuple):
         it traces no lines and the lines that meet it see the proxy
     hidden : (N,) bool, pressed against another surface (``_contacts``): it
         traces no lines and gets no light
+    parts : (N,) int32, the parts of surface in its voxel (2 or more at an
+        edge, a corner, a contact)
     """
 
     voxel: np.ndarray
@@ -84,6 +86,7 @@ class Elements(NamedTuple):
     first: np.ndarray
     proxy: np.ndarray
     hidden: np.ndarray
+    parts: np.ndarray
 
 
 @kernel
@@ -505,7 +508,7 @@ def with_neighbour_samples(samples, triangles, corner_normals, voxel_ijk):
                          np.concatenate([samples.centre, np.zeros(len(extra), bool)]))
 
 
-def build_elements(triangles, samples, triangle_object, triangle_material, object_closed, voxel_ijk):
+def build_elements(triangles, samples, triangle_object, triangle_material, object_closed, voxel_ijk, emitting=None):
     """The surface elements of a voxelized scene.
 
     Parameters
@@ -516,6 +519,8 @@ def build_elements(triangles, samples, triangle_object, triangle_material, objec
     object_closed : (O,) bool, the object's mesh is closed (watertight): its
         pieces have one side, the one its faces point to
     voxel_ijk : (V, 3) int32, the voxels, in the order of ``samples.starts``
+    emitting : (M,) bool, the materials that emit (their front sides are never
+        hidden by a contact), or None
 
     Returns
     -------
@@ -564,11 +569,15 @@ def build_elements(triangles, samples, triangle_object, triangle_material, objec
     obj = p_obj[piece].astype(np.int32)
     proxy = _proxies(np.ascontiguousarray(voxel_ijk, np.int64), first, vox, normal, obj,
                      clipped[piece] >= TOUCH_AREA)
+    mat = p_mat[piece].astype(np.int32)
+    keep = (sign > 0) & (np.zeros(int(mat.max()) + 1 if len(mat) else 0, bool) if emitting is None
+                         else np.asarray(emitting, bool))[mat]
     hidden = _contacts(np.ascontiguousarray(voxel_ijk, np.int64), first, vox, normal, centroid[piece], obj,
-                       clipped[piece])
-    return Elements(vox, np.ascontiguousarray(normal), p_mat[piece].astype(np.int32), obj,
+                       clipped[piece], keep)
+    parts = np.diff(np.searchsorted(p_vox, np.arange(len(voxel_ijk) + 1)))[vox]
+    return Elements(vox, np.ascontiguousarray(normal), mat, obj,
                     p_area[piece], p_centre[piece], sign > 0, np.ascontiguousarray(anchor[piece]),
-                    np.ascontiguousarray(voxel_ijk, np.int32), first, proxy, hidden)
+                    np.ascontiguousarray(voxel_ijk, np.int32), first, proxy, hidden, parts.astype(np.int32))
 
 
 # Two sides face each other in contact when their planes are within this (voxel) ...
@@ -595,7 +604,7 @@ def _apart(e, f, w, first, normal, centroid):
 
 
 @kernel
-def _contacts(voxel_ijk, first, vox, normal, centroid, surface, clipped):
+def _contacts(voxel_ijk, first, vox, normal, centroid, surface, clipped, keep):
     """``(N,) bool``: the elements pressed against another surface.
 
     Element e is pressed against f, a side of another surface in its voxel
@@ -606,9 +615,12 @@ def _contacts(voxel_ijk, first, vox, normal, centroid, surface, clipped):
     them (the parts of a floor beside and under a box are split by the box's
     side, ``_split``) and f's piece is at least half as large as e's: a box's
     bottom on the floor and the floor under it, a partition's edge against
-    the room's wall, a light's back against its ceiling.  Such a side sees
-    the other surface at distance 0: it traces no lines and gets no light.
-    Grid coordinates, voxel^2.
+    the room's wall, a light's back against its ceiling.  The other lies on
+    e's front side or on its plane: a light 0.1 mm under its ceiling faces
+    away from the ceiling's outer side.  Such a side sees the other surface
+    at distance 0: it traces no lines and gets no light.  ``keep`` (N,) bool
+    marks the sides never hidden: an emitter's front, which a coincident
+    sheet's back must not put out.  Grid coordinates, voxel^2.
     """
     n = normal.shape[0]
     n_vox = voxel_ijk.shape[0]
@@ -618,6 +630,8 @@ def _contacts(voxel_ijk, first, vox, normal, centroid, surface, clipped):
     order = np.argsort(keys)
     sk = keys[order]
     for e in range(n):
+        if keep[e]:
+            continue
         v = vox[e]
         for d0 in range(-1, 2):
             for d1 in range(-1, 2):
@@ -636,9 +650,11 @@ def _contacts(voxel_ijk, first, vox, normal, centroid, surface, clipped):
                         if cos > CONTACT_COS:
                             continue
                         gap = 0.0
+                        ahead = 0.0
                         for k in range(3):
                             gap += (centroid[e, k] - centroid[f, k]) * normal[f, k]
-                        if abs(gap) >= CONTACT_GAP:
+                            ahead += (centroid[f, k] - centroid[e, k]) * normal[e, k]
+                        if abs(gap) >= CONTACT_GAP or ahead < -1e-6:
                             continue
                         if _apart(e, f, v, first, normal, centroid) or _apart(e, f, w, first, normal, centroid):
                             continue

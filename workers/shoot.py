@@ -230,11 +230,13 @@ def shoot_element_lines(octree, el, offsets, ids):
     hits = np.full((m, offsets.shape[0]), NO_DIRECTION, np.int32)
     for r in prange(m):
         x = ids[r]
+        if el.traced[x] == 0:
+            continue
         for d in range(offsets.shape[0]):
             v0 = np.int64(offsets[d, 0])
             v1 = np.int64(offsets[d, 1])
             v2 = np.int64(offsets[d, 2])
-            if el.traced[x] and v0 * nq[x, 0] + v1 * nq[x, 1] + v2 * nq[x, 2] > 0:
+            if v0 * nq[x, 0] + v1 * nq[x, 1] + v2 * nq[x, 2] > 0:
                 hits[r, d] = element_hit(octree, el, x, (v0, v1, v2))
     return hits
 

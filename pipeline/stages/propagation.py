@@ -187,6 +187,7 @@ def _shoot(vox, vis, wdir, scale, emit, rho, verbose):
     if not shot.any():
         return shot, emit, emit
     emit_kept = np.where(shot[:, None], 0.0, emit)
+    # the walk's surface elements shoot along their own lines
     elements = (ElementSet(vox.ijk, vox.nq, vox.anchor, vox.count, vox.proxy, vox.traced)
                 if vis.method == "walk" else None)
     scene = ShotScene(vox.children, vox.depth, np.asarray(vox.grid.dims, np.int64), vox.ijk, vox.nq, vox.crease,

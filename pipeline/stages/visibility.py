@@ -82,9 +82,9 @@ class Visibility:
     ``pipeline.stages.parallel.LinesLayout``), chunks : the shards'
     manifests, ``{array name: {chunk key: (entry, shard)}}``, against which
     the sweeps check every chunk they read (``pipeline.chunks.ChunkSource``),
-    unseen (N,) bool : the elements that no element or camera sees (the
-    outer sides of a closed room): they reflect nothing
-    (:func:`unseen_elements`), or None.
+    unseen (N,) bool : in a job with cameras, the elements that no element
+    or camera sees (the outer sides of a closed room): they reflect nothing
+    (:func:`unseen_elements`); or None.
     """
 
     key: str
@@ -193,30 +193,31 @@ def visibility_stage(config: JobConfig, job: JobDir, vox: Voxels, client, verbos
         for array, entries in new.items():
             chunks.setdefault(array, {}).update(entries)
     layout, back = method.open(job, vox, plan)
-    unseen = unseen_elements(job, vox, config.cameras) if method.name == "walk" else None
+    unseen = (unseen_elements(job, vox, config.cameras, lambda: method.rows(job, vox, chunks))
+              if method.name == "walk" else None)
     return Visibility(key, method.name, offsets, solid, not todo, plan.total, len(todo),
                       _buried(job, vox, offsets, solid, back), layout, chunks, unseen)
 
 
-def unseen_elements(job, vox, cameras):
-    """``(N,) bool``: the elements that nothing sees.
+def unseen_elements(job, vox, cameras, rows):
+    """``(N,) bool``: the elements that no camera and no element sees, in a job with cameras; else None.
 
     No element's line meets such an element and no camera ray meets its
     voxel: the outer sides of a closed room, the back of a panel on the
     scene's boundary.  What they reflect reaches no output, so the sweeps
     give them none (their B is their own emission), their light does not
     enter the stopping rule or the extrapolation, and a bright sky on them
-    moves nothing inside.
+    moves nothing inside.  A job without cameras outputs every element's B:
+    nothing is left out.  ``rows()`` yields the walk's visibility rows,
+    chunk by chunk, checked (``pipeline.stages.walk``).
     """
+    if not cameras:
+        return None
     from workers.render import camera_rays, hit_ids
 
-    hits = job.open_store()[schema.VISIBILITY_HITS.name]
-    n = vox.n
-    seen = np.zeros(n, bool)
-    step = max(1, hits.chunks[0])
-    for a in range(0, n, step):
-        rows = np.asarray(hits[a : a + step])
-        seen[np.unique(rows[rows >= 0])] = True
+    seen = np.zeros(vox.n, bool)
+    for chunk in rows():
+        seen[np.unique(chunk[chunk >= 0])] = True
     for cam in cameras:
         origin, dirs = camera_rays(cam.position, cam.look_at, cam.up, cam.fov, cam.width, cam.height)
         ids = hit_ids(vox.children, vox.depth, np.array(vox.grid.dims, np.int64), np.array(vox.grid.origin),

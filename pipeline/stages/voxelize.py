@@ -46,6 +46,7 @@ class Voxels:
     count : (N,) int32, at a voxel's first element its number of elements,
     proxy : (N,) int32, the element a line that meets it sees,
     traced : (N,) int8, 1 where the element's lines are traced,
+    front : (N,) int8, 1 for the side the mesh's faces point to,
     surface : (N,) int32, the connected surface it belongs to (``pipeline.scene.Scene``),
     area : (N,) float64, its piece's area in its voxel, voxel^2 (0 with the parallel lines).
     """
@@ -66,6 +67,7 @@ class Voxels:
     count: np.ndarray = None
     proxy: np.ndarray = None
     traced: np.ndarray = None
+    front: np.ndarray = None
     surface: np.ndarray = None
     area: np.ndarray = None
 
@@ -118,7 +120,8 @@ def voxelize_stage(config: JobConfig, job: JobDir, verbose=True, scene=None) -> 
     n = len(ijk)
     vox = Voxels(ijk, normal, quantize_normals(normal), crease, material, build_octree(ijk, depth), depth, grid,
                  tuple(names), reflectance, exitance, weight, np.zeros((n, 3), np.int32), np.ones(n, np.int32),
-                 np.arange(n, dtype=np.int32), np.ones(n, np.int8), np.zeros(n, np.int32), np.zeros(n))
+                 np.arange(n, dtype=np.int32), np.ones(n, np.int8), np.ones(n, np.int8), np.zeros(n, np.int32),
+                 np.zeros(n))
     _write(job, vox)
     say(
         f"voxelize     {len(scene.triangles)} triangles -> {vox.n} surface voxels, grid {grid.dims[0]}x{grid.dims[1]}x"
@@ -135,15 +138,18 @@ def _elements(scene, grid, depth, tri_grid, priority, names, reflectance, exitan
     order = morton_order(ijk)
     samples = with_neighbour_samples(reorder_voxels(samples, order), tri_grid, scene.corner_normals, ijk[order])
     el = build_elements(tri_grid, samples, scene.triangle_surface, scene.triangle_material, scene.surface_closed,
-                        ijk[order])
+                        ijk[order], emitting=priority > 0)
     count = np.zeros(len(el.voxel), np.int32)
     count[el.first[:-1][np.diff(el.first) > 0]] = np.diff(el.first)[np.diff(el.first) > 0]
     children = leaf_elements(build_octree(el.voxel_ijk, depth), el.first)
     weight = np.where(el.hidden, 0.0, element_emission_weights(el.normal, el.area, el.covered, el.front))
+    # a voxel of several parts (an edge, a corner, a contact) is a crease: its
+    # sides are no emitter's open outline (workers.silhouette)
     return Voxels(np.ascontiguousarray(el.voxel_ijk[el.voxel]), el.normal, quantize_normals(el.normal),
-                  np.zeros(len(el.voxel), np.int8), el.material, children, depth, grid, tuple(names), reflectance,
+                  (el.parts > 1).astype(np.int8), el.material, children, depth, grid, tuple(names), reflectance,
                   exitance, weight, el.anchor, count, el.proxy,
-                  ((el.proxy == np.arange(len(el.proxy))) & ~el.hidden).astype(np.int8), el.object, el.area)
+                  ((el.proxy == np.arange(len(el.proxy))) & ~el.hidden).astype(np.int8), el.front.astype(np.int8),
+                  el.object, el.area)
 
 
 def _write(job, vox):
@@ -172,6 +178,7 @@ def _write(job, vox):
     write_array(group, schema.ELEMENTS_COUNT, vox.count)
     write_array(group, schema.ELEMENTS_PROXY, vox.proxy)
     write_array(group, schema.ELEMENTS_TRACED, vox.traced)
+    write_array(group, schema.ELEMENTS_FRONT, vox.front)
     write_array(group, schema.ELEMENTS_SURFACE, vox.surface)
     write_array(group, schema.ELEMENTS_AREA, vox.area)
 

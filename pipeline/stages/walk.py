@@ -94,14 +94,14 @@ class WalkMethod:
         back = np.asarray(job.open_store()[schema.VISIBILITY_BACK_WEIGHT.name][0, : vox.n], np.float64)
         return WalkLayout(plan.extra["width"]), back
 
-    def sweep(self, job, vox, vis, inputs, method):
+    def _reader(self, job, vox, chunks):
+        # chunk c of visibility/hits, checked against the shards' manifests
         n = vox.n
         hits = job.open_store()[schema.VISIBILITY_HITS.name]
         chunk = hits.chunks[0]
         n_chunks = math.ceil(n / chunk) if n else 0
-
         codec = blosc_for(hits)
-        source = ChunkSource(job.store_path, schema.VISIBILITY_HITS, vis.chunks[schema.VISIBILITY_HITS.name])
+        source = ChunkSource(job.store_path, schema.VISIBILITY_HITS, chunks[schema.VISIBILITY_HITS.name])
         local = types.SimpleNamespace(buf=None)  # the compressed bytes; prefetched reads from one thread
 
         def read(c):
@@ -110,6 +110,16 @@ class WalkMethod:
                 return np.asarray(hits[c * chunk : c * chunk + rows])
             return read_rows_chunk(hits, source, codec, (c, 0), rows, local)
 
+        return read, n_chunks, chunk
+
+    def rows(self, job, vox, chunks):
+        """The rows of ``visibility/hits``, one checked chunk ``(rows, W) int32`` at a time."""
+        read, n_chunks, _ = self._reader(job, vox, chunks)
+        for c in range(n_chunks):
+            yield read(c)
+
+    def sweep(self, job, vox, vis, inputs, method):
+        read, n_chunks, chunk = self._reader(job, vox, vis.chunks)
         return rows_sweep(read, n_chunks, chunk, method, inputs), f"{n_chunks} chunks of {chunk} rows"
 
 
