@@ -38,6 +38,7 @@ from .compare import (
     seen_voxels,
     subset_reference,
     surface_labels,
+    voxel_rows,
 )
 from .files import REGENERATE_HINT, load_reference, save_reference, scene_hash
 from .geometry import EDGE_NUDGE, closest_on_triangles, patch_points, project_to_surface
@@ -51,4 +52,5 @@ __all__ = [
     "closest_on_triangles", "compare", "format_report", "load_job", "load_mitsuba", "load_reference", "patch_points",
     "project_to_surface", "radiosity_at_points", "reference_radiosity", "render_reference_image",
     "render_side_by_side", "save_reference", "scene_hash", "seen_voxels", "subset_reference", "surface_labels",
+    "voxel_rows",
 ]

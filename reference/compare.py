@@ -95,6 +95,13 @@ def seen_voxels(job_dir, oversample=2) -> np.ndarray:
         ids = hit_ids(children, int(group.attrs["octree_depth"]), np.array(group.attrs["grid_dims"], np.int64),
                       np.array(group.attrs["grid_origin"], np.float64), float(group.attrs["voxel_size"]), origin, dirs)
         seen[ids[ids >= 0]] = True
+    # a voxel's first element stands for the voxel: mark the row that voxel_rows compares
+    rows = voxel_rows(group)
+    if len(rows) != len(seen):
+        first = np.flatnonzero(np.asarray(group[schema.ELEMENTS_COUNT.name][...]))
+        voxel_seen = seen[first]
+        seen = np.zeros_like(seen)
+        seen[rows[voxel_seen]] = True
     return seen
 
 
@@ -116,6 +123,32 @@ class Matched(NamedTuple):
     threshold: float  # the floor, in channel-sum W/m^2
 
 
+def voxel_rows(group) -> np.ndarray:
+    """``(V,) int64``: the row of each voxel (in the voxels' Morton order) that a per-voxel reference compares.
+
+    With one element a voxel (the parallel lines) that is the voxel's row.
+    The walk's voxels hold surface elements (``workers.elements``): the
+    traced element on a mesh's own side with the largest area in the voxel
+    (the face a reference point of that voxel lies on; at an edge, the
+    larger of its faces).
+    """
+    count = np.asarray(group[schema.ELEMENTS_COUNT.name][...]) if schema.ELEMENTS_COUNT.name in group else None
+    n = group[schema.VOXELS_IJK.name].shape[0]
+    if count is None or np.count_nonzero(count) == n:
+        return np.arange(n)
+    first = np.flatnonzero(count)
+    front = np.asarray(group[schema.ELEMENTS_FRONT.name][...]).astype(bool)
+    traced = np.asarray(group[schema.ELEMENTS_TRACED.name][...]).astype(bool)
+    area = np.asarray(group[schema.ELEMENTS_AREA.name][...], np.float64)
+    score = np.where(front & traced, area + 1.0, np.where(front, area, -1.0))  # traced front sides first
+    voxel = np.repeat(np.arange(len(first)), count[first])
+    order = np.lexsort((-score, voxel))  # by voxel, best first
+    best = np.empty(len(first), np.int64)
+    starts = np.searchsorted(voxel[order], np.arange(len(first)))
+    best[:] = order[starts]
+    return best
+
+
 def match(job_dir, reference, floor=DEFAULT_FLOOR, b=None) -> Matched:
     """The job's voxels of the reference, checked to be the same voxels (same ijk, else ``ValueError``).
 
@@ -125,7 +158,10 @@ def match(job_dir, reference, floor=DEFAULT_FLOOR, b=None) -> Matched:
     reference's E is taken w times too: like is compared with like.
     """
     group, _ = open_store(job_dir)
+    rows = voxel_rows(group)
     ids = np.asarray(reference["ids"], np.int64)
+    if ids.max(initial=-1) < len(rows):
+        ids = rows[ids]  # the reference's voxels, as the job's rows
     ijk = np.asarray(group[schema.VOXELS_IJK.name][...])
     if ids.max(initial=-1) >= len(ijk) or not np.array_equal(ijk[ids], np.asarray(reference["ijk"])):
         raise ValueError(

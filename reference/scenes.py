@@ -768,7 +768,9 @@ def small_light_job(directory, receiver="floor", visibility="walk", size=(0.3, 0
                       mats, resolution=resolution, radius=30, visibility=visibility)
     names = g.attrs["material_names"]
     mat = g[schema.VOXELS_MATERIAL.name][...]
-    return g, mat == names.index("light"), mat == names.index("floor")
+    # the meshes' own sides: the light's face toward the receiver, the receiver's toward the light
+    front = g[schema.ELEMENTS_FRONT.name][...].astype(bool)
+    return g, (mat == names.index("light")) & front, (mat == names.index("floor")) & front
 
 
 def received_and_exact(g, light, rec):

@@ -272,7 +272,12 @@ def test_touching_boxes_in_a_closed_room(tmp_path, visibility):
     )
     seam = (np.abs(pos[:, 0] - 0.9) < h) & (pos[:, 1] < 0.3) & (pos[:, 2] > 0.4 - h) & (pos[:, 2] < 0.8 + h)
     hidden = under | seam
-    buried = g[schema.VISIBILITY_BURIED.name][...].astype(bool)
+    if visibility == "walk":
+        # the walk's elements pressed against another surface trace nothing (workers.elements)
+        proxy = g[schema.ELEMENTS_PROXY.name][...]
+        buried = (g[schema.ELEMENTS_TRACED.name][...] == 0) & (proxy == np.arange(len(proxy)))
+    else:
+        buried = g[schema.VISIBILITY_BURIED.name][...].astype(bool)
     # workers.buried: only hidden voxels are buried, and nearly all of them (measured
     # 223 and 222 of 238, walk and parallel)
     assert not (buried & ~hidden).any()

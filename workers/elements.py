@@ -60,6 +60,8 @@ class Elements(NamedTuple):
         the mesh area exactly)
     covered : (N,) bool, its piece holds a pixel-centre sample (it covers
         its voxel's column; see ``workers.emission``)
+    share : (N,) float64, its part of its piece's pixel shares (1 per pixel
+        centre inside a surface, 1/2 on an open outline, ``workers.voxelize``)
     front : (N,) bool, the side the mesh's faces point to (an emitter emits
         from it)
     anchor : (N, 3) int32 anchor offset from the voxel's centre, 1/ANCHOR_SCALE voxel
@@ -80,6 +82,7 @@ class Elements(NamedTuple):
     object: np.ndarray
     area: np.ndarray
     covered: np.ndarray
+    share: np.ndarray
     front: np.ndarray
     anchor: np.ndarray
     voxel_ijk: np.ndarray
@@ -90,7 +93,7 @@ class Elements(NamedTuple):
 
 
 @kernel
-def _group(starts, order, sample_obj, sample_mat, nrm, area_w, centre, cos_min):
+def _group(starts, order, sample_obj, sample_mat, nrm, area_w, centre, share, cos_min):
     """Piece of each sample ``(S,) int64`` (in ``order``'s positions), and per piece its voxel, object, material,
     normal sum, area and whether it holds a centre sample."""
     n_vox = starts.shape[0] - 1
@@ -101,6 +104,7 @@ def _group(starts, order, sample_obj, sample_mat, nrm, area_w, centre, cos_min):
     p_mat = np.empty(total, np.int32)
     p_n = np.zeros((total, 3), np.float64)
     p_area = np.zeros(total, np.float64)
+    p_share = np.zeros(total, np.float64)
     p_centre = np.zeros(total, np.bool_)
     count = 0
     for v in range(n_vox):
@@ -135,10 +139,11 @@ def _group(starts, order, sample_obj, sample_mat, nrm, area_w, centre, cos_min):
             p_n[best, 1] += w * n1
             p_n[best, 2] += w * n2
             p_area[best] += area_w[q]
+            p_share[best] += share[q]
             if centre[q]:
                 p_centre[best] = True
     return (piece_of, p_vox[:count].copy(), p_obj[:count].copy(), p_mat[:count].copy(), p_n[:count].copy(),
-            p_area[:count].copy(), p_centre[:count].copy())
+            p_area[:count].copy(), p_centre[:count].copy(), p_share[:count].copy())
 
 
 @kernel
@@ -505,7 +510,8 @@ def with_neighbour_samples(samples, triangles, corner_normals, voxel_ijk):
     return type(samples)(starts, all_ids[perm].astype(np.int64), np.concatenate([samples.triangle, extra[:, 1]]),
                          np.concatenate([samples.normal, cn.astype(np.float32)]),
                          np.concatenate([samples.area, np.zeros(len(extra))]),
-                         np.concatenate([samples.centre, np.zeros(len(extra), bool)]))
+                         np.concatenate([samples.centre, np.zeros(len(extra), bool)]),
+                         np.concatenate([samples.share, np.zeros(len(extra))]))
 
 
 def build_elements(triangles, samples, triangle_object, triangle_material, object_closed, voxel_ijk, emitting=None):
@@ -533,9 +539,9 @@ def build_elements(triangles, samples, triangle_object, triangle_material, objec
     closed = np.asarray(object_closed, bool)
     order = samples.order
     tri_of = samples.triangle
-    piece_of, p_vox, p_obj, p_mat, p_n, p_area, p_centre = _group(
+    piece_of, p_vox, p_obj, p_mat, p_n, p_area, p_centre, p_share = _group(
         samples.starts, order, tobj[tri_of], tmat[tri_of], samples.normal, samples.area, samples.centre,
-        np.float64(PIECE_COS))
+        samples.share, np.float64(PIECE_COS))
     # distinct triangles of each piece, for its anchor
     pt = np.unique(piece_of * np.int64(len(tri)) + tri_of[order])
     piece_tri = pt % len(tri)
@@ -550,6 +556,7 @@ def build_elements(triangles, samples, triangle_object, triangle_material, objec
     share = np.where(whole[part] > 0, part_clip / np.where(whole[part] > 0, whole[part], 1.0), 1.0)
     p_vox, p_obj, p_mat, unit, p_centre = p_vox[part], p_obj[part], p_mat[part], unit[part], p_centre[part]
     p_area = p_area[part] * share
+    p_share = p_share[part] * share
     clipped = part_clip
     centroid = _clear_planes(centroid, unit, p_vox)
     anchor = np.rint((centroid - (voxel_ijk[p_vox] + 0.5)) * ANCHOR_SCALE)
@@ -576,7 +583,7 @@ def build_elements(triangles, samples, triangle_object, triangle_material, objec
                        clipped[piece], keep)
     parts = np.diff(np.searchsorted(p_vox, np.arange(len(voxel_ijk) + 1)))[vox]
     return Elements(vox, np.ascontiguousarray(normal), mat, obj,
-                    p_area[piece], p_centre[piece], sign > 0, np.ascontiguousarray(anchor[piece]),
+                    p_area[piece], p_centre[piece], p_share[piece], sign > 0, np.ascontiguousarray(anchor[piece]),
                     np.ascontiguousarray(voxel_ijk, np.int32), first, proxy, hidden, parts.astype(np.int32))
 
 

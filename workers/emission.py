@@ -197,20 +197,22 @@ def emission_weights(normal, covered, share, crease, material, mesh_area, h, *, 
     return weight * scale[material]
 
 
-def element_emission_weights(normal, area, covered, front):
+def element_emission_weights(normal, area, share, front):
     """Fraction of its material's exitance each surface element emits, ``(N,) float64``.
 
-    An element whose piece holds a pixel-centre sample covers its voxel's
-    column and emits fully (every layer of a real surface has B = E
-    locally: furnaces stay exact); one without emits its area over the
-    column's, ``area / (1 / max|n_i|)``, at most 1.  Only the side the
-    mesh's faces point to emits: an emitter is one-sided.
+    An element whose piece holds pixel centres emits their pixel share, at
+    most 1: a whole pixel inside a surface (every layer of a real surface has
+    B = E locally: furnaces stay exact), half of one on an open outline
+    through the voxel's centre.  One without emits its area over the
+    column's, ``area / (1 / max|n_i|)``, at most 1.  Only the side the mesh's
+    faces point to emits: an emitter is one-sided.
 
-    normal : (N, 3) unit normals, area : (N,) voxel^2, covered, front : (N,) bool
+    normal : (N, 3) unit normals, area : (N,) voxel^2, share : (N,), front : (N,) bool
     (``workers.elements.Elements``).
     """
     column = voxel_area(normal)
-    weight = np.where(covered, 1.0, np.minimum(np.asarray(area, np.float64) / column, 1.0))
+    share = np.where(share > 1.0 - 1e-5, 1.0, share)  # sums of float32 shares: snap the whole ones
+    weight = np.where(share > 0, np.minimum(share, 1.0), np.minimum(np.asarray(area, np.float64) / column, 1.0))
     return np.where(front, weight, 0.0)
 
 

@@ -474,6 +474,7 @@ class VoxelSamples(NamedTuple):
     normal : (S, 3) float32 unit Phong normal
     area : (S,) float64 the surface area it stands for, voxel^2 (each triangle's area spread over its samples)
     centre : (S,) bool, a pixel-centre sample
+    share : (S,) float64 its pixel share (1 inside a surface, 1/2 on an open outline; see ``voxelize``)
     """
 
     starts: np.ndarray
@@ -482,6 +483,7 @@ class VoxelSamples(NamedTuple):
     normal: np.ndarray
     area: np.ndarray
     centre: np.ndarray
+    share: np.ndarray
 
 
 def voxelize(triangles, corner_normals, triangle_material, material_priority, dims, with_centred=False,
@@ -628,7 +630,7 @@ def voxelize(triangles, corner_normals, triangle_material, material_priority, di
     if with_centred:
         out += (centred, spread, covered, share)
     if with_samples:
-        out += (VoxelSamples(starts, order.astype(np.int64), tri_of.astype(np.int64), nrm, area_w, centre),)
+        out += (VoxelSamples(starts, order.astype(np.int64), tri_of.astype(np.int64), nrm, area_w, centre, share_w),)
     return out
 
 
@@ -641,4 +643,5 @@ def reorder_voxels(samples, order):
     # position p of the new order reads old position starts[order[v]] + (p - new_starts[v])
     v_of = np.repeat(np.arange(len(order)), lengths)
     old = starts[order][v_of] + (np.arange(int(new_starts[-1])) - new_starts[v_of])
-    return VoxelSamples(new_starts, samples.order[old], samples.triangle, samples.normal, samples.area, samples.centre)
+    return VoxelSamples(new_starts, samples.order[old], samples.triangle, samples.normal, samples.area, samples.centre,
+                        samples.share)

@@ -142,7 +142,7 @@ def _elements(scene, grid, depth, tri_grid, priority, names, reflectance, exitan
     count = np.zeros(len(el.voxel), np.int32)
     count[el.first[:-1][np.diff(el.first) > 0]] = np.diff(el.first)[np.diff(el.first) > 0]
     children = leaf_elements(build_octree(el.voxel_ijk, depth), el.first)
-    weight = np.where(el.hidden, 0.0, element_emission_weights(el.normal, el.area, el.covered, el.front))
+    weight = np.where(el.hidden, 0.0, element_emission_weights(el.normal, el.area, el.share, el.front))
     # a voxel of several parts (an edge, a corner, a contact) is a crease: its
     # sides are no emitter's open outline (workers.silhouette)
     return Voxels(np.ascontiguousarray(el.voxel_ijk[el.voxel]), el.normal, quantize_normals(el.normal),
