@@ -137,7 +137,7 @@ def shared_cluster():
 
 
 TARGETS = {
-    "walk": ("visibility/hits", "visibility/back_weight", "checkpoint"),
+    "walk": ("visibility/hits", "checkpoint"),
     "parallel": ("visibility/lines", "visibility/line_counts", "visibility/line_heads", "visibility/back_weight",
                  "visibility/pairs", "checkpoint", "checkpoint.json"),
 }

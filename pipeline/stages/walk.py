@@ -2,7 +2,8 @@
 
 The lines start at each element's anchor and meet the element that faces
 them (``workers.element_lines``).  Shards are ranges of elements; each writes its rows of ``visibility/hits``
-(N, W) and its voxels' back-hit weights, row 0 of ``visibility/back_weight``.
+(N, W).  A line meets only an element that faces it, so nothing is buried:
+``visibility/back_weight`` is the parallel lines' alone.
 The propagation sweeps the rows chunk by chunk (``pipeline.stages.sweeps.
 rows_sweep``).  See ``pipeline.stages.visibility`` for the interface.
 """
@@ -19,8 +20,7 @@ from pipeline import schema
 from pipeline.chunks import ChunkSource, blosc_for, chunk_range, clear_chunks, read_rows_chunk, seal_chunks
 from pipeline.stages.sweeps import rows_sweep
 from pipeline.stages.visibility import ShardPlan, open_for_shard, shard_ranges
-from pipeline.stores import create_back_weight, create_visibility
-from workers.buried import back_weight_rows
+from pipeline.stores import create_visibility
 from workers.bundles import ElementSet, Octree
 from workers.element_lines import trace_element_rows
 from workers.visibility import front_counts
@@ -40,8 +40,9 @@ class WalkMethod:
     # another version are not reused.
     version = 7
     main = schema.VISIBILITY_HITS
-    # the arrays of its store that the shards write (each shard its own chunks)
-    arrays = (schema.VISIBILITY_HITS, schema.VISIBILITY_BACK_WEIGHT)
+    # the arrays of its store that the shards write (each shard its own chunks);
+    # a line meets only an element that faces it, so the walk has no back hits
+    arrays = (schema.VISIBILITY_HITS,)
     task_name = "visibility"
 
     def check(self, vox):
@@ -62,7 +63,6 @@ class WalkMethod:
     def create(self, group, plan, spec, key, vox, offsets):
         create_visibility(group, vox.n, plan.extra["width"], spec.chunk_voxels, key,
                           {"radius": spec.radius, "directions": int(len(offsets)), "version": f"{self.name}-{self.version}"})
-        create_back_weight(group, 1, vox.n, spec.chunk_voxels, key)
 
     def summary(self, plan, spec, vox, offsets):
         return (f"visibility   N={vox.n} elements, |Sigma_R|={len(offsets)} (R={spec.radius}), {plan.extra['lines']} lines, "
@@ -76,23 +76,16 @@ class WalkMethod:
         t = inputs
         hits = trace_element_rows(Octree(t.children, t.depth, t.dims),
                                   ElementSet(t.ijk, t.nq, t.anchor, t.count, t.proxy, t.traced), t.offsets, start, stop, width)
-        back = back_weight_rows(hits, start, t.nq, t.offsets, t.solid)
         arr = open_for_shard(store_path, schema.VISIBILITY_HITS, key, shard)
-        back_arr = open_for_shard(store_path, schema.VISIBILITY_BACK_WEIGHT, key, shard)
-        written = (
-            (schema.VISIBILITY_HITS, [(c, 0) for c in chunk_range(start, stop, arr.chunks[0])]),
-            (schema.VISIBILITY_BACK_WEIGHT, [(0, c) for c in chunk_range(start, stop, back_arr.chunks[1])]),
-        )
+        written = ((schema.VISIBILITY_HITS, [(c, 0) for c in chunk_range(start, stop, arr.chunks[0])]),)
         for spec, indices in written:
             clear_chunks(store_path, spec, indices)
         arr[start:stop] = hits
-        back_arr[0, start:stop] = back
         chunks = {spec.name: seal_chunks(store_path, spec, indices) for spec, indices in written}
         return {"rows": stop - start, "chunks": chunks}
 
     def open(self, job, vox, plan):
-        back = np.asarray(job.open_store()[schema.VISIBILITY_BACK_WEIGHT.name][0, : vox.n], np.float64)
-        return WalkLayout(plan.extra["width"]), back
+        return WalkLayout(plan.extra["width"]), np.zeros(vox.n)
 
     def _reader(self, job, vox, chunks):
         # chunk c of visibility/hits, checked against the shards' manifests
