@@ -316,6 +316,7 @@ class ElementSet(NamedTuple):
         a neighbour's where its piece only touches its cube; ``workers.elements``)
     traced : (N,) int8, 1 for an element whose lines are traced (0: its piece
         only touches its cube, or it is pressed against another surface)
+    surface : (N,) int32, the connected surface of each element
     """
 
     ijk: np.ndarray
@@ -324,3 +325,4 @@ class ElementSet(NamedTuple):
     count: np.ndarray
     proxy: np.ndarray
     traced: np.ndarray
+    surface: np.ndarray

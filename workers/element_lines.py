@@ -113,7 +113,7 @@ def meet(el, e, f0, v, o, near):
     (the floor on a thin wall's lit side, seen from its dark face in the
     voxels along its foot).
     """
-    ijk, nq, anchor, count, proxy, _ = el
+    ijk, nq, anchor, count, proxy, _, surface = el
     v0, v1, v2 = v
     o0, o1, o2 = o
     ie = index(e)
@@ -145,7 +145,8 @@ def meet(el, e, f0, v, o, near):
             continue  # behind e, next to it
         # the first plane the line crosses: t = n_f . (p_f - o) / (n_f . v), both
         # terms negative; coplanar parts of one surface (a floor split by a
-        # wall standing on it) by which is nearer the line
+        # wall standing on it) by which is nearer the line (a light 0.1 mm
+        # under its ceiling is another surface: crossed first, it is met)
         num = m0 * (p0 - o0) + m1 * (p1 - o1) + m2 * (p2 - o2)
         den = m0 * v0 + m1 * v1 + m2 * v2
         if best >= 0:
@@ -156,7 +157,7 @@ def meet(el, e, f0, v, o, near):
             c0 = np.int64(ijk[j, 0]) * q + np.int64(anchor[j, 0])
             c1 = np.int64(ijk[j, 1]) * q + np.int64(anchor[j, 1])
             c2 = np.int64(ijk[j, 2]) * q + np.int64(anchor[j, 2])
-            if (m0 * b0 + m1 * b1 + m2 * b2 > _PARALLEL_DOT
+            if (surface[i] == surface[j] and m0 * b0 + m1 * b1 + m2 * b2 > _PARALLEL_DOT
                     and abs(m0 * (p0 - c0) + m1 * (p1 - c1) + m2 * (p2 - c2)) < _ON_PLANE):
                 # |(p_f - o) x v|^2 < |(p_b - o) x v|^2, as (a - b) . (a + b) < 0
                 a0 = (p1 - o1) * v2 - (p2 - o2) * v1
@@ -191,7 +192,7 @@ def element_hit(octree, el, e, v):
     int : element id, or MISS (the line leaves the grid).
     """
     children, depth, dims = octree
-    ijk, nq, anchor, count, proxy, _ = el
+    ijk, nq, anchor, count, proxy, _, _ = el
     ie = index(e)
     q = np.int64(ANCHOR_SCALE)
     x0 = np.int64(ijk[ie, 0])

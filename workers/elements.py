@@ -580,7 +580,7 @@ def build_elements(triangles, samples, triangle_object, triangle_material, objec
     keep = (sign > 0) & (np.zeros(int(mat.max()) + 1 if len(mat) else 0, bool) if emitting is None
                          else np.asarray(emitting, bool))[mat]
     hidden = _contacts(np.ascontiguousarray(voxel_ijk, np.int64), first, vox, normal, centroid[piece], obj,
-                       clipped[piece], keep)
+                       clipped[piece], keep, sign > 0)
     parts = np.diff(np.searchsorted(p_vox, np.arange(len(voxel_ijk) + 1)))[vox]
     return Elements(vox, np.ascontiguousarray(normal), mat, obj,
                     p_area[piece], p_centre[piece], p_share[piece], sign > 0, np.ascontiguousarray(anchor[piece]),
@@ -589,8 +589,10 @@ def build_elements(triangles, samples, triangle_object, triangle_material, objec
 
 # Two sides face each other in contact when their planes are within this (voxel) ...
 CONTACT_GAP = 0.05
-# ... and their normals within acos(0.9) = 25.8 degrees of opposite.
+# ... and their normals within acos(0.9) = 25.8 degrees of opposite ...
 CONTACT_COS = -0.9
+# ... and their anchors within this (voxel) of each other along the plane.
+CONTACT_SPREAD = 0.3
 
 
 @kernel(inline="always")
@@ -611,7 +613,7 @@ def _apart(e, f, w, first, normal, centroid):
 
 
 @kernel
-def _contacts(voxel_ijk, first, vox, normal, centroid, surface, clipped, keep):
+def _contacts(voxel_ijk, first, vox, normal, centroid, surface, clipped, keep, front):
     """``(N,) bool``: the elements pressed against another surface.
 
     Element e is pressed against f, a side of another surface in its voxel
@@ -623,11 +625,13 @@ def _contacts(voxel_ijk, first, vox, normal, centroid, surface, clipped, keep):
     side, ``_split``) and f's piece is at least half as large as e's: a box's
     bottom on the floor and the floor under it, a partition's edge against
     the room's wall, a light's back against its ceiling.  The other lies on
-    e's front side or on its plane: a light 0.1 mm under its ceiling faces
-    away from the ceiling's outer side.  Such a side sees the other surface
-    at distance 0: it traces no lines and gets no light.  ``keep`` (N,) bool
-    marks the sides never hidden: an emitter's front, which a coincident
-    sheet's back must not put out.  Grid coordinates, voxel^2.
+    e's front side or on its plane (a light 0.1 mm under its ceiling faces
+    away from the ceiling's outer side), and their anchors lie within
+    CONTACT_SPREAD of each other along the plane (two bands of a sphere meet
+    side by side, they do not cover each other).  Such a side sees the other
+    surface at distance 0: it traces no lines and gets no light.  ``keep``
+    (N,) bool marks an emitter's front, which the back of a coincident open
+    sheet (``front`` false) does not put out.  Grid coordinates, voxel^2.
     """
     n = normal.shape[0]
     n_vox = voxel_ijk.shape[0]
@@ -637,8 +641,6 @@ def _contacts(voxel_ijk, first, vox, normal, centroid, surface, clipped, keep):
     order = np.argsort(keys)
     sk = keys[order]
     for e in range(n):
-        if keep[e]:
-            continue
         v = vox[e]
         for d0 in range(-1, 2):
             for d1 in range(-1, 2):
@@ -653,6 +655,8 @@ def _contacts(voxel_ijk, first, vox, normal, centroid, surface, clipped, keep):
                     for f in range(first[w], first[w + 1]):
                         if f == e or surface[f] == surface[e] or clipped[f] < 0.5 * clipped[e]:
                             continue
+                        if keep[e] and not front[f]:
+                            continue
                         cos = normal[e, 0] * normal[f, 0] + normal[e, 1] * normal[f, 1] + normal[e, 2] * normal[f, 2]
                         if cos > CONTACT_COS:
                             continue
@@ -662,6 +666,12 @@ def _contacts(voxel_ijk, first, vox, normal, centroid, surface, clipped, keep):
                             gap += (centroid[e, k] - centroid[f, k]) * normal[f, k]
                             ahead += (centroid[f, k] - centroid[e, k]) * normal[e, k]
                         if abs(gap) >= CONTACT_GAP or ahead < -1e-6:
+                            continue
+                        spread = 0.0
+                        for k in range(3):
+                            lat = (centroid[f, k] - centroid[e, k]) + gap * normal[f, k]
+                            spread += lat * lat
+                        if spread >= CONTACT_SPREAD * CONTACT_SPREAD:
                             continue
                         if _apart(e, f, v, first, normal, centroid) or _apart(e, f, w, first, normal, centroid):
                             continue

@@ -130,6 +130,7 @@ class TaskInputs(NamedTuple):
     count: np.ndarray  # (N,) int32
     proxy: np.ndarray  # (N,) int32
     traced: np.ndarray  # (N,) int8
+    surface: np.ndarray  # (N,) int32
 
 
 def method_for(name):
@@ -143,7 +144,7 @@ def method_for(name):
 def visibility_key(vox: Voxels, radius: float, method: str = "walk") -> str:
     """Content hash of everything the visibility store depends on: geometry, voxelization, R, method and its version."""
     m = method_for(method)
-    return digest(f"{m.name}-{m.version}", vox.ijk, vox.nq, vox.crease, vox.anchor, vox.count, vox.proxy, vox.traced,
+    return digest(f"{m.name}-{m.version}", vox.ijk, vox.nq, vox.crease, vox.anchor, vox.count, vox.proxy, vox.traced, vox.surface,
                   tuple(vox.grid.dims), float(radius))
 
 
@@ -386,6 +387,7 @@ def task_inputs(method, store_path, key):
         np.asarray(group[schema.ELEMENTS_COUNT.name][...]),
         np.asarray(group[schema.ELEMENTS_PROXY.name][...]),
         np.asarray(group[schema.ELEMENTS_TRACED.name][...]),
+        np.asarray(group[schema.ELEMENTS_SURFACE.name][...]),
     )
     inputs = method.prepare(common, group)
     _TASK_INPUTS["entry"] = ((method.name, store_path, key), inputs)

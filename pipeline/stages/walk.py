@@ -75,7 +75,7 @@ class WalkMethod:
         start, stop, width = args
         t = inputs
         hits = trace_element_rows(Octree(t.children, t.depth, t.dims),
-                                  ElementSet(t.ijk, t.nq, t.anchor, t.count, t.proxy, t.traced), t.offsets, start, stop, width)
+                                  ElementSet(t.ijk, t.nq, t.anchor, t.count, t.proxy, t.traced, t.surface), t.offsets, start, stop, width)
         arr = open_for_shard(store_path, schema.VISIBILITY_HITS, key, shard)
         written = ((schema.VISIBILITY_HITS, [(c, 0) for c in chunk_range(start, stop, arr.chunks[0])]),)
         for spec, indices in written:
