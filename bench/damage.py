@@ -137,7 +137,7 @@ def shared_cluster():
 
 
 TARGETS = {
-    "walk": ("visibility/hits", "checkpoint"),
+    "walk": ("visibility/hits", "visibility/back_weight", "checkpoint"),
     "parallel": ("visibility/lines", "visibility/line_counts", "visibility/line_heads", "visibility/back_weight",
                  "visibility/pairs", "checkpoint", "checkpoint.json"),
 }

@@ -63,6 +63,7 @@ class SceneSpec:
 @dataclass(frozen=True)
 class VoxelizationSpec:
     resolution: int = 64
+    elements: bool = False
 
 
 @dataclass(frozen=True)
@@ -213,6 +214,10 @@ KEYS: tuple[Key, ...] = (
     Key("[voxelization]", "resolution", "integer", VoxelizationSpec.resolution,
         "voxels along the longest side of the scene bounds: the voxel size is h = longest side / resolution",
         lo=4, hi=4096),
+    Key("[voxelization]", "elements", "boolean", VoxelizationSpec.elements,
+        "surface elements (walk only): each side of each distinct surface in a voxel is its own element, "
+        "so closed rooms are tight under a sky, thin walls and contacts keep their sides apart and an open "
+        "sheet has two sides (docs/method.md)"),
     Key("[visibility]", "radius", "number", _V.radius,
         "R, the radius in voxels of the discrete sphere of directions", lo=1.0, hi=200.0),
     Key("[visibility]", "method", "string", _V.method,
@@ -503,7 +508,7 @@ def parse_config(raw: dict, source: Path) -> JobConfig:
     r.done()
 
     r = _Reader(source, "[voxelization]", raw.get("voxelization", {}))
-    vox = VoxelizationSpec(resolution=r.read("resolution"))
+    vox = VoxelizationSpec(resolution=r.read("resolution"), elements=r.read("elements"))
     r.done()
 
     r = _Reader(source, "[visibility]", raw.get("visibility", {}))
@@ -517,6 +522,9 @@ def parse_config(raw: dict, source: Path) -> JobConfig:
     )
     if vis.shard_voxels % vis.chunk_voxels:
         r.fail("shard_voxels", f"must be a multiple of chunk_voxels ({vis.chunk_voxels}), got {vis.shard_voxels}")
+    if vox.elements and vis.method != "walk":
+        raise ConfigError(f'{source}: [voxelization] elements = true needs [visibility] method = "walk" '
+                          f'(the parallel lines hold one element a voxel), got "{vis.method}"')
     r.done()
 
     r = _Reader(source, "[propagation]", raw.get("propagation", {}))
@@ -611,7 +619,7 @@ def config_document(config: JobConfig) -> dict:
         "materials": {name: {"reflectance": vec(m.reflectance), "exitance": vec(m.exitance)}
                       for name, m in config.materials.items()},
         "scene": {"background": vec(config.scene.background)},
-        "voxelization": {"resolution": config.voxelization.resolution},
+        "voxelization": {"resolution": config.voxelization.resolution, "elements": config.voxelization.elements},
         "visibility": {
             "radius": float(v.radius), "method": v.method, "shard_voxels": v.shard_voxels,
             "chunk_voxels": v.chunk_voxels, "pairs_per_shard": v.pairs_per_shard, "chunk_entries": v.chunk_entries,

@@ -144,9 +144,10 @@ VISIBILITY_LINE_HEADS = _spec("visibility/line_heads", "int64", ("S", "K", "2"),
                               "per chunk of a shard row: the voxel of its first entry, and that voxel's entries in "
                               "earlier chunks", chunks="(1, K, 2)", codec="zarr default (Zstd 0)")
 VISIBILITY_BACK_WEIGHT = _spec("visibility/back_weight", "float32", ("S", "N"), "sr/pi",
-                               "parallel store: per shard, each voxel's sum of cos * A(v) over the lines that meet a "
-                               "surface from behind (the walk's lines meet only elements that face them)",
-                               chunks="(1, N)",
+                               "per shard (one row for the walk), each voxel's sum of cos * A(v) over the lines that "
+                               "meet a surface from behind (0 with surface elements: their lines meet only elements "
+                               "that face them)",
+                               chunks="(1, chunk_voxels) for the walk, (1, N) for the parallel store",
                                codec="Blosc zstd 1, byte shuffle")
 VISIBILITY_BURIED = _spec("visibility/buried", "int8", ("N",), "1",
                           "0 open; 1 sealed, 2 partial for a voxel inside a solid (its back hits carry more than half "

@@ -139,10 +139,11 @@ def voxel_rows(group) -> np.ndarray:
     """``(V,) int64``: the row of each voxel (in the voxels' Morton order) that a per-voxel reference compares.
 
     With one element a voxel (the parallel lines) that is the voxel's row.
-    The walk's voxels hold surface elements (``workers.elements``): the
-    traced element on a mesh's own side with the largest area in the voxel
-    (the face a reference point of that voxel lies on; at an edge, the
-    larger of its faces).
+    The walk's voxels hold surface elements (``workers.elements``): an
+    emitter's front if there is one (a voxel of a light in its ceiling was
+    the light's), else the traced element on a mesh's own side with the
+    largest area in the voxel (the face a reference point of that voxel lies
+    on; at an edge, the larger of its faces).
     """
     count = np.asarray(group[schema.ELEMENTS_COUNT.name][...]) if schema.ELEMENTS_COUNT.name in group else None
     n = group[schema.VOXELS_IJK.name].shape[0]
@@ -152,7 +153,11 @@ def voxel_rows(group) -> np.ndarray:
     front = np.asarray(group[schema.ELEMENTS_FRONT.name][...]).astype(bool)
     traced = np.asarray(group[schema.ELEMENTS_TRACED.name][...]).astype(bool)
     area = np.asarray(group[schema.ELEMENTS_AREA.name][...], np.float64)
-    score = np.where(front & traced, area + 1.0, np.where(front, area, -1.0))  # traced front sides first
+    material = np.asarray(group[schema.VOXELS_MATERIAL.name][...])
+    emits = (np.asarray(group[schema.MATERIALS_EXITANCE.name][...]).max(axis=1) > 0)[material]
+    # an emitter's front first (a reference voxel of a light in its ceiling lies on the light),
+    # then traced front sides, by area
+    score = np.where(front & traced, area + 1.0, np.where(front, area, -1.0)) + 10.0 * (emits & front)
     voxel = np.repeat(np.arange(len(first)), count[first])
     order = np.lexsort((-score, voxel))  # by voxel, best first
     best = np.empty(len(first), np.int64)

@@ -254,14 +254,16 @@ def job_config(directory, objects, materials, *, resolution=24, radius=8, visibi
     """The :class:`pipeline.config.JobConfig` of a scene: the tests' settings, ``[scene] background`` uniform grey.
 
     background : exitance of the background (W/m^2, all three channels).
-    visibility : "walk" (Gauss-Seidel sweeps) or "parallel" (Jacobi sweeps).
+    visibility : "walk" (Gauss-Seidel sweeps, ``[voxelization] elements``) or
+        "parallel" (Jacobi sweeps, one element a voxel).
     cameras : ``[[cameras]]`` tables (:func:`office_camera`).
     """
     raw = {
         "objects": objects,
         "materials": materials,
         "scene": {"background": [float(background)] * 3},
-        "voxelization": {"resolution": int(resolution)},
+        # the walk with surface elements (workers.elements); the parallel lines hold one a voxel
+        "voxelization": {"resolution": int(resolution), "elements": visibility == "walk"},
         "visibility": {"radius": float(radius), "method": visibility, "shard_voxels": 4096, "chunk_voxels": 512},
         "propagation": {"method": "gauss-seidel" if visibility == "walk" else "jacobi",
                         "max_iterations": int(max_iterations), "tolerance": float(tolerance)},

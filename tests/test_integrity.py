@@ -152,7 +152,7 @@ def _owner(job, array, path):
     return None
 
 
-ARRAYS = {"walk": ["visibility/hits"],
+ARRAYS = {"walk": ["visibility/hits", "visibility/back_weight"],
           "parallel": ["visibility/lines", "visibility/line_counts", "visibility/line_heads", "visibility/back_weight"]}
 
 

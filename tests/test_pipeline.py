@@ -74,11 +74,7 @@ def test_parallel_one_shard_equals_many_shards(tmp_path):
     # the same scene by the walk: different lines, close radiosity (measured 2.1%, 1.3%,
     # 1.0% per channel; under 2% with the paper's face weights, which favour other directions)
     walk = pipeline.run(cornell_config(tmp_path, "walk.toml"), tmp_path / "walk", verbose=False)
-    w = store(walk.job_dir)
-    # the walk's elements on the meshes' own sides (the walls' inner sides; their outer
-    # sides see the black background), against the parallel lines' voxels
-    front = w[schema.ELEMENTS_FRONT.name][...].astype(bool)
-    bw, bp = w[schema.RADIOSITY_B.name][...][front], a[schema.RADIOSITY_B.name][...]
+    bw, bp = store(walk.job_dir)[schema.RADIOSITY_B.name][...], a[schema.RADIOSITY_B.name][...]
     assert np.abs(bp.mean(axis=0) / bw.mean(axis=0) - 1).max() < 0.03
 
 

@@ -53,9 +53,7 @@ def _cornell_against_stored(tmp_path_factory, config_path, stored):
 
     import zarr
 
-    group = zarr.open_group(str(JobDir(job).store_path), mode="r")
-    rows = R.voxel_rows(group)  # a voxel's row (the walk's voxels hold several surface elements)
-    ijk = np.asarray(group[schema.VOXELS_IJK.name][...])[rows]
+    ijk = np.asarray(zarr.open_group(str(JobDir(job).store_path), mode="r")[schema.VOXELS_IJK.name][...])
     if len(ijk) != ref["n_voxels"] or not np.array_equal(ijk[ref["ids"]], ref["ijk"]):
         pytest.fail(
             f"the voxels of {config_path.name}'s job ({len(ijk)}) no longer match those of {stored.name} "
@@ -90,24 +88,20 @@ def test_seen_voxels_are_those_the_camera_sees(cornell_walk_run):
 
     from pipeline.config import load_config
     from pipeline.stores import JobDir
+    from workers.buried import SEALED
+
     _, job = cornell_walk_run
     seen = R.seen_voxels(job)
     g = zarr.open_group(str(JobDir(job).store_path), mode="r")
     pos, normal = g[schema.VOXELS_POSITION.name][...], g[schema.VOXELS_NORMAL.name][...]
-    crease = g[schema.VOXELS_CREASE.name][...]
-    # the walk's surface elements: the floor under the blocks is pressed against their
-    # bottoms and traces nothing (workers.elements), like the parallel lines' sealed voxels
-    proxy = g[schema.ELEMENTS_PROXY.name][...]
-    hidden = (g[schema.ELEMENTS_TRACED.name][...] == 0) & (proxy == np.arange(len(proxy)))
-    rows = R.voxel_rows(g)
+    crease, buried = g[schema.VOXELS_CREASE.name][...], g[schema.VISIBILITY_BURIED.name][...]
     (cam,) = load_config(JobDir(job).config_path).cameras
     facing = ((np.asarray(cam.position) - pos) * normal).sum(axis=1) > 0
-    voxel_seen = seen[rows]
-    assert 0.5 < voxel_seen.mean() < 0.9  # measured 0.706: the blocks' far sides and what lies under them are not seen
+    assert 0.5 < seen.mean() < 0.9  # measured 0.706: the blocks' far sides and what lies under them are not seen
     assert facing[seen & (crease == 0)].mean() > 0.99
-    assert hidden.any() and not seen[hidden].any()
+    assert (buried == SEALED).any() and not seen[buried == SEALED].any()
     ref = R.load_reference(STORED_WALK)
-    keep = seen[rows[ref["ids"]]]
+    keep = seen[ref["ids"]]
     sub = R.subset_reference(ref, keep)
     assert np.array_equal(sub["ids"], ref["ids"][keep]) and np.array_equal(sub["b_ref"], ref["b_ref"][keep])
     assert sub["samples"] == ref["samples"]

@@ -236,3 +236,44 @@ def test_flipped_sheet_gives_the_same_radiosity(tmp_path, method):
     # measured today: the flipped floor faces the black ground (relative difference 1), the
     # walls it lit 1.7-4x off
     assert rel.max() <= 1e-6
+
+
+@slow
+@pytest.mark.parametrize("split", [False, True])
+def test_furnace_of_elements_is_exact(tmp_path, split):
+    # a closed box (one closed mesh, or six separate quads with two sides each) that emits
+    # E = 1 everywhere with rho = 0.9: every element the box's faces point to has
+    # B = E / (1 - rho) = 10, edges and corners included, and no line leaves
+    rho = 0.9
+    if split:
+        objects = []
+        for k in range(3):
+            u, w = np.eye(3)[(k + 1) % 3], np.eye(3)[(k + 2) % 3]
+            for side in (0, 1):
+                a, b = (w, u) if side else (u, w)
+                base = np.eye(3)[k] * side
+                path = tmp_path / f"face{k}{side}.ply"
+                trimesh.Trimesh([base, base + a, base + a + b, base + b], [[0, 1, 2], [0, 2, 3]],
+                                process=False).export(path)
+                objects.append({"mesh": str(path), "material": "wall"})
+    else:
+        mesh = trimesh.creation.box(bounds=[(0, 0, 0), (1, 1, 1)])
+        mesh.invert()
+        mesh.export(tmp_path / "box.obj")
+        objects = [{"mesh": str(tmp_path / "box.obj"), "material": "wall"}]
+    materials = {"wall": {"reflectance": [rho] * 3, "exitance": [1.0] * 3}}
+    config = sealed.job_config(tmp_path, objects, materials, resolution=20, radius=RADIUS, visibility="walk",
+                               tolerance=1e-6)
+    store = sealed.read_store(pipeline.run(config, tmp_path / "job", verbose=False).job_dir)
+    import zarr
+
+    from pipeline import schema
+
+    g = zarr.open_group(str(tmp_path / "job" / "store.zarr"), mode="r")
+    front = g[schema.ELEMENTS_FRONT.name][...].astype(bool)
+    hits = g[schema.VISIBILITY_HITS.name][...][front]
+    b = store["b"][front, 0] / 10.0
+    print(f"furnace of elements, {'six quads' if split else 'one mesh'}: {int(front.sum())} elements, "
+          f"{int((hits == -1).sum())} of {int((hits >= -1).sum())} lines miss, B / exact in [{b.min():.6f}, {b.max():.6f}]")
+    assert (hits == -1).sum() == 0
+    assert np.abs(b - 1).max() < 1e-4

@@ -272,12 +272,7 @@ def test_touching_boxes_in_a_closed_room(tmp_path, visibility):
     )
     seam = (np.abs(pos[:, 0] - 0.9) < h) & (pos[:, 1] < 0.3) & (pos[:, 2] > 0.4 - h) & (pos[:, 2] < 0.8 + h)
     hidden = under | seam
-    if visibility == "walk":
-        # the walk's elements pressed against another surface trace nothing (workers.elements)
-        proxy = g[schema.ELEMENTS_PROXY.name][...]
-        buried = (g[schema.ELEMENTS_TRACED.name][...] == 0) & (proxy == np.arange(len(proxy)))
-    else:
-        buried = g[schema.VISIBILITY_BURIED.name][...].astype(bool)
+    buried = g[schema.VISIBILITY_BURIED.name][...].astype(bool)
     # workers.buried: only hidden voxels are buried, and nearly all of them (measured
     # 223 and 222 of 238, walk and parallel)
     assert not (buried & ~hidden).any()
@@ -298,10 +293,8 @@ def test_touching_boxes_in_a_closed_room(tmp_path, visibility):
 def test_floor_under_a_block_is_buried_and_dark(tmp_path, visibility):
     # A floor that runs on under a block (the Cornell box's does): its voxels there lie inside
     # a solid and every line from them meets the block from behind.  They must not take the
-    # block's lit top: no light reaches them, while the lit floor around the block is not
-    # touched by the rule.  With the parallel lines they are buried (workers.buried); the
-    # walk's floor elements there are pressed against the block's bottom and trace nothing
-    # (workers.elements).
+    # block's lit top (workers.buried): no light reaches them, while the lit floor around
+    # the block is not touched by the rule.
     room = box_mesh(tmp_path / "room.obj", (0, 0, 0), (2, 1.5, 2))
     block = box_mesh(tmp_path / "block.obj", (0.6, 0, 0.6), (1.4, 0.6, 1.4), inward=False)
     light = quad_mesh(tmp_path / "light.obj", [(0.7, 1.45, 0.7), (1.3, 1.45, 0.7), (1.3, 1.45, 1.3), (0.7, 1.45, 1.3)])
@@ -314,10 +307,7 @@ def test_floor_under_a_block_is_buried_and_dark(tmp_path, visibility):
     pos = g[schema.VOXELS_POSITION.name][...]
     nrm = g[schema.VOXELS_NORMAL.name][...]
     h = float(g.attrs["voxel_size"])
-    if visibility == "walk":
-        buried = g[schema.ELEMENTS_TRACED.name][...] == 0
-    else:
-        buried = g[schema.VISIBILITY_BURIED.name][...].astype(bool)
+    buried = g[schema.VISIBILITY_BURIED.name][...].astype(bool)
     floor = (pos[:, 1] < h) & (nrm[:, 1] > 0.9)
     inside = (np.abs(pos[:, 0] - 1.0) < 0.4 - h) & (np.abs(pos[:, 2] - 1.0) < 0.4 - h)
     outside = (np.abs(pos[:, 0] - 1.0) > 0.4 + h) | (np.abs(pos[:, 2] - 1.0) > 0.4 + h)
@@ -353,12 +343,10 @@ def split_room_job(tmp_path, thickness, visibility):
 
 @pytest.mark.parametrize("thickness, thin", [(0.0125, True), (0.025, False)])
 def test_a_wall_thinner_than_a_voxel_is_reported(tmp_path, thickness, thin):
-    # with the parallel lines (one element a voxel) light leaks through a wall
-    # thinner than a voxel: the voxelize stage says so, naming the job file and
-    # the wall's material (the walk's surface elements keep the sides apart)
+    # light leaks through a wall thinner than a voxel (the strict xfail below): the
+    # voxelize stage says so, naming the job file and the wall's material
     objects, mats = split_room(tmp_path, thickness)
-    config = parse_config({"objects": objects, "materials": mats, "voxelization": {"resolution": 80},
-                           "visibility": {"method": "parallel"}, "propagation": {"method": "jacobi"}},
+    config = parse_config({"objects": objects, "materials": mats, "voxelization": {"resolution": 80}},
                           tmp_path / "job.toml")
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
@@ -393,16 +381,11 @@ def test_one_voxel_thick_double_sided_wall_does_not_leak(tmp_path, visibility):
     assert b[dark].max() == 0.0
 
 
-@pytest.mark.parametrize("visibility", [
-    "walk",
-    pytest.param("parallel", marks=pytest.mark.xfail(
-        strict=True, reason="the parallel lines hold one surface element a voxel: the two sides of a wall thinner "
-        "than a voxel share it, so light leaks through (a known limitation)")),
-])
-def test_thin_double_sided_wall_does_not_leak(tmp_path, visibility):
-    # a wall half a voxel thick (0.0125, voxel 0.025) between a lit half and a dark half:
-    # the walk's elements give each side its own lines
-    g = split_room_job(tmp_path, 0.0125, visibility)
+@pytest.mark.xfail(strict=True, reason="one voxel holds one surface element: the two sides of a wall thinner "
+                   "than a voxel share it, so light leaks through (a known limitation)")
+def test_thin_double_sided_wall_does_not_leak(tmp_path):
+    # a wall half a voxel thick (0.0125, voxel 0.025) between a lit half and a dark half
+    g = split_room_job(tmp_path, 0.0125, "walk")
     pos = g[schema.VOXELS_POSITION.name][...]
     b = g[schema.RADIOSITY_B.name][...]
     dark = pos[:, 0] > 1.05
@@ -434,15 +417,10 @@ def test_box_of_six_separate_faces_is_a_sane_furnace(tmp_path, visibility):
     # percent low: the corner's lines that meet its neighbours from behind see
     # the corner itself, which the lost lines darken.
     result, g, _ = job(tmp_path, split_box(tmp_path), SPLIT_BOX_MATERIALS, resolution=20, visibility=visibility)
-    # the faces' own sides, into the box (the walk's open quads also have an outer side,
-    # which sees the black background)
-    front = g[schema.ELEMENTS_FRONT.name][...].astype(bool)
     rows = visibility_rows(g)
-    if visibility == "walk":
-        rows = rows[front]
     lines = int((rows >= -1).sum())  # hits and misses; padding is below -1
     lost = int((rows == -1).sum())
-    b = g[schema.RADIOSITY_B.name][...].astype(np.float64)[front] / 10.0
+    b = g[schema.RADIOSITY_B.name][...].astype(np.float64) / 10.0
     print(f"split box, {visibility}: {lost} of {lines} lines miss, B / exact in [{b.min():.4f}, {b.max():.4f}]")
     assert result.converged and np.isfinite(b).all()
     assert b.max() < 1 + 1e-3 and b.min() > 0.94

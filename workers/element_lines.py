@@ -26,8 +26,9 @@ it meets the element ``f`` (e itself excepted) that
   the wall's dark face along its foot, a box's side of the box's top at its
   edge);
 
-the one whose plane the line crosses first, and of coplanar parts of one
-surface the one nearest the line (or the element that stands for it, where
+the one whose plane the line crosses first (of nearly parallel planes, the
+one whose anchor lies between o and the other's plane), and of coplanar
+parts of one surface the one nearest the line (or the element that stands for it, where
 f's piece only touches its cube: ``workers.elements``).  Where none
 qualifies the line goes on.  Lines
 that cross a surface therefore meet it: a 6-connected voxel path from one
@@ -157,9 +158,10 @@ def meet(el, e, f0, v, o, near):
             c0 = np.int64(ijk[j, 0]) * q + np.int64(anchor[j, 0])
             c1 = np.int64(ijk[j, 1]) * q + np.int64(anchor[j, 1])
             c2 = np.int64(ijk[j, 2]) * q + np.int64(anchor[j, 2])
-            if (surface[i] == surface[j] and m0 * b0 + m1 * b1 + m2 * b2 > _PARALLEL_DOT
-                    and abs(m0 * (p0 - c0) + m1 * (p1 - c1) + m2 * (p2 - c2)) < _ON_PLANE):
-                # |(p_f - o) x v|^2 < |(p_b - o) x v|^2, as (a - b) . (a + b) < 0
+            parallel = m0 * b0 + m1 * b1 + m2 * b2 > _PARALLEL_DOT
+            apart = b0 * (p0 - c0) + b1 * (p1 - c1) + b2 * (p2 - c2)  # f's anchor over b's plane
+            if parallel and surface[i] == surface[j] and abs(apart) < _ON_PLANE:
+                # coplanar parts of one surface: |(p_f - o) x v|^2 < |(p_b - o) x v|^2, as (a - b) . (a + b) < 0
                 a0 = (p1 - o1) * v2 - (p2 - o2) * v1
                 a1 = (p2 - o2) * v0 - (p0 - o0) * v2
                 a2 = (p0 - o0) * v1 - (p1 - o1) * v0
@@ -167,6 +169,11 @@ def meet(el, e, f0, v, o, near):
                 r1 = (c2 - o2) * v0 - (c0 - o0) * v2
                 r2 = (c0 - o0) * v1 - (c1 - o1) * v0
                 if (a0 - r0) * (a0 + r0) + (a1 - r1) * (a1 + r1) + (a2 - r2) * (a2 + r2) >= 0:
+                    continue
+            elif parallel:
+                # nearly parallel planes (a light 0.1 mm under its ceiling): the one between
+                # o and the other, judged where they are, not from their normals far away
+                if apart <= 0:
                     continue
             elif num * best_den >= best_num * den:
                 continue

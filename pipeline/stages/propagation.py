@@ -189,7 +189,7 @@ def _shoot(vox, vis, wdir, scale, emit, rho, verbose):
     emit_kept = np.where(shot[:, None], 0.0, emit)
     # the walk's surface elements shoot along their own lines
     elements = (ElementSet(vox.ijk, vox.nq, vox.anchor, vox.count, vox.proxy, vox.traced, vox.surface)
-                if vis.method == "walk" else None)
+                if vox.elements else None)
     scene = ShotScene(vox.children, vox.depth, np.asarray(vox.grid.dims, np.int64), vox.ijk, vox.nq, vox.crease,
                       voxel_area(vox.normal), vis.offsets, wdir, scale, elements)
     received, lines, share = shoot_emitters(scene, emit, shot, vis.buried)

@@ -131,6 +131,7 @@ class TaskInputs(NamedTuple):
     proxy: np.ndarray  # (N,) int32
     traced: np.ndarray  # (N,) int8
     surface: np.ndarray  # (N,) int32
+    elements: bool  # the rows are surface elements (``[voxelization] elements``)
 
 
 def method_for(name):
@@ -196,7 +197,7 @@ def visibility_stage(config: JobConfig, job: JobDir, vox: Voxels, client, verbos
             chunks.setdefault(array, {}).update(entries)
     layout, back = method.open(job, vox, plan)
     unseen = (unseen_elements(job, vox, config.cameras, lambda: method.rows(job, vox, chunks))
-              if method.name == "walk" else None)
+              if vox.elements else None)
     return Visibility(key, method.name, offsets, solid, not todo, plan.total, len(todo),
                       _buried(job, vox, offsets, solid, back), layout, chunks, unseen)
 
@@ -388,6 +389,7 @@ def task_inputs(method, store_path, key):
         np.asarray(group[schema.ELEMENTS_PROXY.name][...]),
         np.asarray(group[schema.ELEMENTS_TRACED.name][...]),
         np.asarray(group[schema.ELEMENTS_SURFACE.name][...]),
+        bool(group.attrs.get("elements", False)),
     )
     inputs = method.prepare(common, group)
     _TASK_INPUTS["entry"] = ((method.name, store_path, key), inputs)

@@ -34,8 +34,8 @@ from workers.voxelize import reorder_voxels, voxelize
 class Voxels:
     """The voxelized scene, in memory: its N surface elements (ids are rows) and their V voxels.
 
-    With the walk a voxel holds one element per side of each distinct surface
-    in it (``workers.elements``); with the parallel lines, one (N = V).
+    With ``[voxelization] elements`` a voxel holds one element per side of
+    each distinct surface in it (``workers.elements``); without, one (N = V).
 
     ijk : (N, 3) int32, the element's voxel; normal : (N, 3) float32, nq : (N, 3) int32,
     crease : (N,) int8, material : (N,) int32, children : octree (its leaves
@@ -49,7 +49,8 @@ class Voxels:
     traced : (N,) int8, 1 where the element's lines are traced,
     front : (N,) int8, 1 for the side the mesh's faces point to,
     surface : (N,) int32, the connected surface it belongs to (``pipeline.scene.Scene``),
-    area : (N,) float64, its piece's area in its voxel, voxel^2 (0 with the parallel lines).
+    area : (N,) float64, its piece's area in its voxel, voxel^2 (0 without elements).
+    elements : bool, ``[voxelization] elements``: the rows are surface elements (else one a voxel).
     """
 
     ijk: np.ndarray
@@ -71,6 +72,7 @@ class Voxels:
     front: np.ndarray = None
     surface: np.ndarray = None
     area: np.ndarray = None
+    elements: bool = False
 
     @property
     def n(self):
@@ -97,7 +99,7 @@ def voxelize_stage(config: JobConfig, job: JobDir, verbose=True, scene=None) -> 
     tri_grid = grid.to_grid(scene.triangles)
     # emitters win voxels they share with a coplanar surface (the Cornell light in its ceiling)
     priority = (exitance.max(axis=1) > 0).astype(np.int32)
-    if config.visibility.method == "walk":
+    if config.voxelization.elements:
         vox = _elements(scene, grid, depth, tri_grid, priority, names, reflectance, exitance)
         _write(job, vox)
         say(f"voxelize     {len(scene.triangles)} triangles -> {vox.n} surface elements in {int(vox.voxels)} voxels, "
@@ -155,7 +157,7 @@ def _elements(scene, grid, depth, tri_grid, priority, names, reflectance, exitan
                   (el.parts > 1).astype(np.int8), el.material, children, depth, grid, tuple(names), reflectance,
                   exitance, weight, el.anchor, count, el.proxy,
                   ((el.proxy == np.arange(len(el.proxy))) & ~el.hidden).astype(np.int8), el.front.astype(np.int8),
-                  el.object, el.area)
+                  el.object, el.area, True)
 
 
 def _write(job, vox):
@@ -167,6 +169,7 @@ def _write(job, vox):
             "grid_dims": list(vox.grid.dims),
             "octree_depth": vox.depth,
             "normal_scale": NORMAL_SCALE,
+            "elements": bool(vox.elements),
             "material_names": list(vox.material_names),
         }
     )

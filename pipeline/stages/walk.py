@@ -1,9 +1,12 @@
 """The walk: one integer line through the octree per surface element and front direction (``[visibility] method = "walk"``).
 
-The lines start at each element's anchor and meet the element that faces
-them (``workers.element_lines``).  Shards are ranges of elements; each writes its rows of ``visibility/hits``
-(N, W).  A line meets only an element that faces it, so nothing is buried:
-``visibility/back_weight`` is the parallel lines' alone.
+With ``[voxelization] elements`` the lines start at each element's anchor
+and meet the element that faces them (``workers.element_lines``); without,
+one element a voxel and the paper's lines from its centre
+(``workers.lines``).  Shards are ranges of elements; each writes its rows of ``visibility/hits``
+(N, W) and its elements' back-hit weights, row 0 of
+``visibility/back_weight`` (all 0 with ``[voxelization] elements``: a line
+meets only an element that faces it).
 The propagation sweeps the rows chunk by chunk (``pipeline.stages.sweeps.
 rows_sweep``).  See ``pipeline.stages.visibility`` for the interface.
 """
@@ -20,10 +23,11 @@ from pipeline import schema
 from pipeline.chunks import ChunkSource, blosc_for, chunk_range, clear_chunks, read_rows_chunk, seal_chunks
 from pipeline.stages.sweeps import rows_sweep
 from pipeline.stages.visibility import ShardPlan, open_for_shard, shard_ranges
-from pipeline.stores import create_visibility
-from workers.bundles import ElementSet, Octree
+from pipeline.stores import create_back_weight, create_visibility
+from workers.buried import back_weight_rows
+from workers.bundles import ElementSet, Octree, VoxelSet
 from workers.element_lines import trace_element_rows
-from workers.visibility import front_counts
+from workers.visibility import front_counts, trace_rows
 
 
 class WalkLayout(NamedTuple):
@@ -40,9 +44,8 @@ class WalkMethod:
     # another version are not reused.
     version = 7
     main = schema.VISIBILITY_HITS
-    # the arrays of its store that the shards write (each shard its own chunks);
-    # a line meets only an element that faces it, so the walk has no back hits
-    arrays = (schema.VISIBILITY_HITS,)
+    # the arrays of its store that the shards write (each shard its own chunks)
+    arrays = (schema.VISIBILITY_HITS, schema.VISIBILITY_BACK_WEIGHT)
     task_name = "visibility"
 
     def check(self, vox):
@@ -63,6 +66,7 @@ class WalkMethod:
     def create(self, group, plan, spec, key, vox, offsets):
         create_visibility(group, vox.n, plan.extra["width"], spec.chunk_voxels, key,
                           {"radius": spec.radius, "directions": int(len(offsets)), "version": f"{self.name}-{self.version}"})
+        create_back_weight(group, 1, vox.n, spec.chunk_voxels, key)
 
     def summary(self, plan, spec, vox, offsets):
         return (f"visibility   N={vox.n} elements, |Sigma_R|={len(offsets)} (R={spec.radius}), {plan.extra['lines']} lines, "
@@ -74,18 +78,30 @@ class WalkMethod:
     def trace(self, store_path, key, shard, args, inputs, threads):
         start, stop, width = args
         t = inputs
-        hits = trace_element_rows(Octree(t.children, t.depth, t.dims),
-                                  ElementSet(t.ijk, t.nq, t.anchor, t.count, t.proxy, t.traced, t.surface), t.offsets, start, stop, width)
+        octree = Octree(t.children, t.depth, t.dims)
+        if t.elements:
+            hits = trace_element_rows(octree, ElementSet(t.ijk, t.nq, t.anchor, t.count, t.proxy, t.traced, t.surface),
+                                      t.offsets, start, stop, width)
+        else:
+            hits = trace_rows(octree, VoxelSet(t.ijk, t.nq, t.crease), t.offsets, start, stop, width)
+        # (an element's lines meet only elements that face them: no back hits)
+        back = back_weight_rows(hits, start, t.nq, t.offsets, t.solid)
         arr = open_for_shard(store_path, schema.VISIBILITY_HITS, key, shard)
-        written = ((schema.VISIBILITY_HITS, [(c, 0) for c in chunk_range(start, stop, arr.chunks[0])]),)
+        back_arr = open_for_shard(store_path, schema.VISIBILITY_BACK_WEIGHT, key, shard)
+        written = (
+            (schema.VISIBILITY_HITS, [(c, 0) for c in chunk_range(start, stop, arr.chunks[0])]),
+            (schema.VISIBILITY_BACK_WEIGHT, [(0, c) for c in chunk_range(start, stop, back_arr.chunks[1])]),
+        )
         for spec, indices in written:
             clear_chunks(store_path, spec, indices)
         arr[start:stop] = hits
+        back_arr[0, start:stop] = back
         chunks = {spec.name: seal_chunks(store_path, spec, indices) for spec, indices in written}
         return {"rows": stop - start, "chunks": chunks}
 
     def open(self, job, vox, plan):
-        return WalkLayout(plan.extra["width"]), np.zeros(vox.n)
+        back = np.asarray(job.open_store()[schema.VISIBILITY_BACK_WEIGHT.name][0, : vox.n], np.float64)
+        return WalkLayout(plan.extra["width"]), back
 
     def _reader(self, job, vox, chunks):
         # chunk c of visibility/hits, checked against the shards' manifests
