@@ -30,7 +30,7 @@ DOCS_PAGE = ROOT / "docs" / "benchmarks.md"
 PAGE_TITLE = "# Benchmarks\n\nWritten by the benches (`python -m bench.NAME --write-docs`), not by hand.\n"
 # Files the writers themselves rewrite: a change to them is not a change of the
 # measured code, so it does not make the commit "+dirty".
-WRITTEN_BY_BENCHES = ("docs/benchmarks.md", "README.md", "docs/seams.md")
+WRITTEN_BY_BENCHES = ("docs/benchmarks.md", "README.md", "docs/seams.md", "docs/elements.md")
 
 
 @dataclass(frozen=True)
