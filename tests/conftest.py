@@ -78,6 +78,7 @@ COMPILE_GROUPS = {
     "test_render.py": "render",
     "test_propagate.py": "propagate",
     "test_lines.py": "walk",
+    "test_seams.py": "elements",  # the surface elements' kernels compile once
 }
 _FIRST = "parallel_lines"
 
