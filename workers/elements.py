@@ -433,21 +433,43 @@ def _clear_planes(centroid, unit, p_vox):
     return out
 
 
+# Grid keys of voxels: (i * 2**20 + j) * 2**20 + k (grid sides are below 2**15).
+_KEY_BASE = 1 << 20
+
+
 @kernel
-def _neighbour_pairs(pair_keys, t_count, voxel_keys, key_order, voxel_ijk, tri):
+def voxel_table(voxel_ijk):
+    """The lookup table of :func:`find_voxel`: the voxels' grid keys sorted ``(V,) int64``, and their order."""
+    big = np.int64(_KEY_BASE)
+    keys = (voxel_ijk[:, 0].astype(np.int64) * big + voxel_ijk[:, 1]) * big + voxel_ijk[:, 2]
+    order = np.argsort(keys)
+    return keys[order], order
+
+
+@kernel(inline="always")
+def find_voxel(table, i, j, k):
+    """The index of voxel ``(i, j, k)`` in the table's voxels (:func:`voxel_table`), or -1."""
+    keys, order = table
+    big = np.int64(_KEY_BASE)
+    key = (np.int64(i) * big + j) * big + k
+    p = np.searchsorted(keys, key)
+    if p >= keys.shape[0] or keys[p] != key:
+        return -1
+    return order[p]
+
+
+@kernel
+def _neighbour_pairs(pair_keys, t_count, table, voxel_ijk, tri):
     """``(K, 2) int64`` (voxel, triangle): triangles that cross a voxel of the set next to theirs without a sample in it.
 
     ``pair_keys`` (sorted) are ``voxel * t_count + triangle`` of the
-    samples; ``voxel_keys[key_order]`` the voxels' grid keys, sorted.  A
+    samples; ``table`` the voxels' lookup table (:func:`voxel_table`).  A
     naive plane puts one voxel per column, but its plane passes through the
     neighbouring cube too, and where that cube is in the set (another
     surface's voxel: a box's side at the floor) it holds a piece of the
     plane, at least TOUCH_AREA of it.
     """
     n_pairs = pair_keys.shape[0]
-    n_vox = voxel_keys.shape[0]
-    big = np.int64(1) << 20
-    sk = voxel_keys[key_order]
     out = np.empty((n_pairs * 4 + 16, 2), np.int64)
     count = 0
     for p in range(n_pairs):
@@ -458,11 +480,9 @@ def _neighbour_pairs(pair_keys, t_count, voxel_keys, key_order, voxel_ijk, tri):
                 for d2 in range(-1, 2):
                     if d0 == 0 and d1 == 0 and d2 == 0:
                         continue
-                    key = ((voxel_ijk[v, 0] + d0) * big + voxel_ijk[v, 1] + d1) * big + voxel_ijk[v, 2] + d2
-                    i = np.searchsorted(sk, key)
-                    if i >= n_vox or sk[i] != key:
+                    w = find_voxel(table, voxel_ijk[v, 0] + d0, voxel_ijk[v, 1] + d1, voxel_ijk[v, 2] + d2)
+                    if w < 0:
                         continue
-                    w = key_order[i]
                     j = np.searchsorted(pair_keys, w * t_count + t)
                     if j < n_pairs and pair_keys[j] == w * t_count + t:
                         continue  # the triangle has samples there
@@ -493,9 +513,7 @@ def with_neighbour_samples(samples, triangles, corner_normals, voxel_ijk):
     vox_of = np.repeat(np.arange(len(lengths)), lengths)
     pair_keys = np.unique(vox_of * np.int64(t_count) + samples.triangle[samples.order])
     ijk = np.ascontiguousarray(voxel_ijk, np.int64)
-    big = np.int64(1) << 20
-    vkeys = (ijk[:, 0] * big + ijk[:, 1]) * big + ijk[:, 2]
-    extra = _neighbour_pairs(pair_keys, np.int64(t_count), vkeys, np.argsort(vkeys), ijk, tri)
+    extra = _neighbour_pairs(pair_keys, np.int64(t_count), voxel_table(ijk), ijk, tri)
     extra = np.unique(extra, axis=0) if len(extra) else extra
     if len(extra) == 0:
         return samples
@@ -634,12 +652,8 @@ def _contacts(voxel_ijk, first, vox, normal, centroid, surface, clipped, keep, f
     sheet (``front`` false) does not put out.  Grid coordinates, voxel^2.
     """
     n = normal.shape[0]
-    n_vox = voxel_ijk.shape[0]
     out = np.zeros(n, np.bool_)
-    big = np.int64(1) << 20
-    keys = (voxel_ijk[:, 0] * big + voxel_ijk[:, 1]) * big + voxel_ijk[:, 2]
-    order = np.argsort(keys)
-    sk = keys[order]
+    table = voxel_table(voxel_ijk)
     for e in range(n):
         v = vox[e]
         for d0 in range(-1, 2):
@@ -647,11 +661,9 @@ def _contacts(voxel_ijk, first, vox, normal, centroid, surface, clipped, keep, f
                 for d2 in range(-1, 2):
                     if out[e]:
                         continue
-                    key = ((voxel_ijk[v, 0] + d0) * big + voxel_ijk[v, 1] + d1) * big + voxel_ijk[v, 2] + d2
-                    i = np.searchsorted(sk, key)
-                    if i >= n_vox or sk[i] != key:
+                    w = find_voxel(table, voxel_ijk[v, 0] + d0, voxel_ijk[v, 1] + d1, voxel_ijk[v, 2] + d2)
+                    if w < 0:
                         continue
-                    w = order[i]
                     for f in range(first[w], first[w + 1]):
                         if f == e or surface[f] == surface[e] or clipped[f] < 0.5 * clipped[e]:
                             continue
@@ -694,13 +706,9 @@ def _proxies(voxel_ijk, first, vox, normal, obj, real):
     element stands for itself.
     """
     n = vox.shape[0]
-    n_vox = voxel_ijk.shape[0]
     out = np.arange(n).astype(np.int32)
     # Morton-sorted voxels are not sorted by key: look neighbours up in a sorted copy
-    big = np.int64(1) << 20
-    keys = (voxel_ijk[:, 0] * big + voxel_ijk[:, 1]) * big + voxel_ijk[:, 2]
-    order = np.argsort(keys)
-    sk = keys[order]
+    table = voxel_table(voxel_ijk)
     for e in range(n):
         if real[e]:
             continue
@@ -710,11 +718,9 @@ def _proxies(voxel_ijk, first, vox, normal, obj, real):
         for d0 in range(-1, 2):
             for d1 in range(-1, 2):
                 for d2 in range(-1, 2):
-                    key = ((voxel_ijk[v, 0] + d0) * big + voxel_ijk[v, 1] + d1) * big + voxel_ijk[v, 2] + d2
-                    i = np.searchsorted(sk, key)
-                    if i >= n_vox or sk[i] != key:
+                    w = find_voxel(table, voxel_ijk[v, 0] + d0, voxel_ijk[v, 1] + d1, voxel_ijk[v, 2] + d2)
+                    if w < 0:
                         continue
-                    w = order[i]
                     for f in range(first[w], first[w + 1]):
                         if f == e or not real[f] or obj[f] != obj[e]:
                             continue
