@@ -22,8 +22,8 @@ import numpy as np
 
 from workers.jit import kernel
 
-# Clipping a triangle by the six faces of a cube leaves at most 9 vertices.
-_MAX_POLY = 12
+# Clipping a triangle by the six faces of a cube and three planes leaves at most 12 vertices.
+_MAX_POLY = 16
 # An emitter claims a rim voxel of another surface only when the voxel's
 # normal is within acos(COPLANAR) = 25.8 degrees of the emitter's: the light
 # in its ceiling, not a panel meeting a wall at an angle (the wall would lose
@@ -32,40 +32,54 @@ COPLANAR = 0.9
 
 
 @kernel
-def clipped_area(tri, l0, l1, l2):
-    """Area of triangle ``tri (3, 3)`` inside the cube ``[l, l + 1]^3`` (Sutherland-Hodgman), voxel^2."""
+def _clip_moments(tri, l0, l1, l2, planes, k):
+    """Area and centroid of triangle ``tri (3, 3)`` inside the cube ``[l, l + 1]^3`` and the half-spaces
+    ``planes[:k]`` (rows ``(nx, ny, nz, d)``: keep ``n . x >= d``): ``(a, cx, cy, cz)``.
+
+    Sutherland-Hodgman against the cube's six faces and the planes, then a
+    fan; ``a`` in voxel^2, the centroid in grid coordinates (the cube's
+    centre where ``a`` is 0).
+    """
     poly = np.empty((_MAX_POLY, 3))
     tmp = np.empty((_MAX_POLY, 3))
     for i in range(3):
-        for k in range(3):
-            poly[i, k] = tri[i, k]
+        for j in range(3):
+            poly[i, j] = tri[i, j]
     n = 3
     lo = (np.float64(l0), np.float64(l1), np.float64(l2))
-    for axis in range(3):
-        for side in range(2):
-            bound = lo[axis] + side
-            m = 0
-            for i in range(n):
-                j = (i + 1) % n
-                # signed distance inside the half-space: x >= lo on side 0, x <= lo + 1 on side 1
-                da = poly[i, axis] - bound if side == 0 else bound - poly[i, axis]
-                db = poly[j, axis] - bound if side == 0 else bound - poly[j, axis]
-                if da >= 0.0:
-                    for k in range(3):
-                        tmp[m, k] = poly[i, k]
-                    m += 1
-                if (da >= 0.0) != (db >= 0.0):
-                    t = da / (da - db)
-                    for k in range(3):
-                        tmp[m, k] = poly[i, k] + t * (poly[j, k] - poly[i, k])
-                    m += 1
-            for i in range(m):
-                for k in range(3):
-                    poly[i, k] = tmp[i, k]
-            n = m
-            if n < 3:
-                return 0.0
+    for cut in range(6 + k):
+        m = 0
+        for i in range(n):
+            j = (i + 1) % n
+            # signed distances inside the half-space
+            if cut < 6:
+                axis = cut // 2
+                bound = lo[axis] + (cut % 2)
+                da = poly[i, axis] - bound if cut % 2 == 0 else bound - poly[i, axis]
+                db = poly[j, axis] - bound if cut % 2 == 0 else bound - poly[j, axis]
+            else:
+                c = cut - 6
+                da = poly[i, 0] * planes[c, 0] + poly[i, 1] * planes[c, 1] + poly[i, 2] * planes[c, 2] - planes[c, 3]
+                db = poly[j, 0] * planes[c, 0] + poly[j, 1] * planes[c, 1] + poly[j, 2] * planes[c, 2] - planes[c, 3]
+            if da >= 0.0:
+                for q in range(3):
+                    tmp[m, q] = poly[i, q]
+                m += 1
+            if (da >= 0.0) != (db >= 0.0) and m < _MAX_POLY:
+                t = da / (da - db)
+                for q in range(3):
+                    tmp[m, q] = poly[i, q] + t * (poly[j, q] - poly[i, q])
+                m += 1
+        for i in range(m):
+            for q in range(3):
+                poly[i, q] = tmp[i, q]
+        n = m
+        if n < 3:
+            return 0.0, lo[0] + 0.5, lo[1] + 0.5, lo[2] + 0.5
     area = 0.0
+    sx = 0.0
+    sy = 0.0
+    sz = 0.0
     for i in range(1, n - 1):
         ax = poly[i, 0] - poly[0, 0]
         ay = poly[i, 1] - poly[0, 1]
@@ -76,8 +90,26 @@ def clipped_area(tri, l0, l1, l2):
         cx = ay * bz - az * by
         cy = az * bx - ax * bz
         cz = ax * by - ay * bx
-        area += 0.5 * np.sqrt(cx * cx + cy * cy + cz * cz)
-    return area
+        a = 0.5 * np.sqrt(cx * cx + cy * cy + cz * cz)
+        area += a
+        sx += a * (poly[0, 0] + poly[i, 0] + poly[i + 1, 0]) / 3.0
+        sy += a * (poly[0, 1] + poly[i, 1] + poly[i + 1, 1]) / 3.0
+        sz += a * (poly[0, 2] + poly[i, 2] + poly[i + 1, 2]) / 3.0
+    if area <= 0.0:
+        return 0.0, lo[0] + 0.5, lo[1] + 0.5, lo[2] + 0.5
+    return area, sx / area, sy / area, sz / area
+
+
+@kernel
+def clipped_moments(tri, l0, l1, l2):
+    """Area and centroid of triangle ``tri (3, 3)`` inside the cube ``[l, l + 1]^3``: ``(a, cx, cy, cz)`` (voxel^2, grid)."""
+    return _clip_moments(tri, l0, l1, l2, np.zeros((1, 4)), 0)
+
+
+@kernel
+def clipped_area(tri, l0, l1, l2):
+    """Area of triangle ``tri (3, 3)`` inside the cube ``[l, l + 1]^3`` (Sutherland-Hodgman), voxel^2."""
+    return _clip_moments(tri, l0, l1, l2, np.zeros((1, 4)), 0)[0]
 
 
 @kernel

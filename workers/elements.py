@@ -26,6 +26,7 @@ from typing import NamedTuple
 
 import numpy as np
 
+from workers.coverage import _clip_moments, clipped_moments
 from workers.jit import kernel
 
 # Samples of one object and material whose normals are within acos(PIECE_COS)
@@ -40,8 +41,6 @@ ANCHOR_SCALE = 1024
 # At most this many pieces in one voxel; more (a dense tangle of tiny
 # triangles) merge into the nearest by normal.
 _MAX_PIECES = 16
-# Clipping a triangle by the six faces of a cube and three planes leaves at most 12 vertices.
-_MAX_POLY = 16
 # At most this many planes of other surfaces split one piece.
 _MAX_SPLITS = 3
 
@@ -144,81 +143,6 @@ def _group(starts, order, sample_obj, sample_mat, nrm, area_w, centre, share, co
                 p_centre[best] = True
     return (piece_of, p_vox[:count].copy(), p_obj[:count].copy(), p_mat[:count].copy(), p_n[:count].copy(),
             p_area[:count].copy(), p_centre[:count].copy(), p_share[:count].copy())
-
-
-@kernel
-def _clip_moments(tri, l0, l1, l2, planes, k):
-    """Area and centroid of triangle ``tri (3, 3)`` inside the cube ``[l, l + 1]^3`` and the half-spaces
-    ``planes[:k]`` (rows ``(nx, ny, nz, d)``: keep ``n . x >= d``): ``(a, cx, cy, cz)``.
-
-    Sutherland-Hodgman against the cube's six faces and the planes, then a
-    fan; ``a`` in voxel^2, the centroid in grid coordinates (the cube's
-    centre where ``a`` is 0).
-    """
-    poly = np.empty((_MAX_POLY, 3))
-    tmp = np.empty((_MAX_POLY, 3))
-    for i in range(3):
-        for j in range(3):
-            poly[i, j] = tri[i, j]
-    n = 3
-    lo = (np.float64(l0), np.float64(l1), np.float64(l2))
-    for cut in range(6 + k):
-        m = 0
-        for i in range(n):
-            j = (i + 1) % n
-            # signed distances inside the half-space
-            if cut < 6:
-                axis = cut // 2
-                bound = lo[axis] + (cut % 2)
-                da = poly[i, axis] - bound if cut % 2 == 0 else bound - poly[i, axis]
-                db = poly[j, axis] - bound if cut % 2 == 0 else bound - poly[j, axis]
-            else:
-                c = cut - 6
-                da = poly[i, 0] * planes[c, 0] + poly[i, 1] * planes[c, 1] + poly[i, 2] * planes[c, 2] - planes[c, 3]
-                db = poly[j, 0] * planes[c, 0] + poly[j, 1] * planes[c, 1] + poly[j, 2] * planes[c, 2] - planes[c, 3]
-            if da >= 0.0:
-                for q in range(3):
-                    tmp[m, q] = poly[i, q]
-                m += 1
-            if (da >= 0.0) != (db >= 0.0) and m < _MAX_POLY:
-                t = da / (da - db)
-                for q in range(3):
-                    tmp[m, q] = poly[i, q] + t * (poly[j, q] - poly[i, q])
-                m += 1
-        for i in range(m):
-            for q in range(3):
-                poly[i, q] = tmp[i, q]
-        n = m
-        if n < 3:
-            return 0.0, lo[0] + 0.5, lo[1] + 0.5, lo[2] + 0.5
-    area = 0.0
-    sx = 0.0
-    sy = 0.0
-    sz = 0.0
-    for i in range(1, n - 1):
-        ax = poly[i, 0] - poly[0, 0]
-        ay = poly[i, 1] - poly[0, 1]
-        az = poly[i, 2] - poly[0, 2]
-        bx = poly[i + 1, 0] - poly[0, 0]
-        by = poly[i + 1, 1] - poly[0, 1]
-        bz = poly[i + 1, 2] - poly[0, 2]
-        cx = ay * bz - az * by
-        cy = az * bx - ax * bz
-        cz = ax * by - ay * bx
-        a = 0.5 * np.sqrt(cx * cx + cy * cy + cz * cz)
-        area += a
-        sx += a * (poly[0, 0] + poly[i, 0] + poly[i + 1, 0]) / 3.0
-        sy += a * (poly[0, 1] + poly[i, 1] + poly[i + 1, 1]) / 3.0
-        sz += a * (poly[0, 2] + poly[i, 2] + poly[i + 1, 2]) / 3.0
-    if area <= 0.0:
-        return 0.0, lo[0] + 0.5, lo[1] + 0.5, lo[2] + 0.5
-    return area, sx / area, sy / area, sz / area
-
-
-@kernel
-def clipped_moments(tri, l0, l1, l2):
-    """Area and centroid of triangle ``tri (3, 3)`` inside the cube ``[l, l + 1]^3``: ``(a, cx, cy, cz)`` (voxel^2, grid)."""
-    return _clip_moments(tri, l0, l1, l2, np.zeros((1, 4)), 0)
 
 
 @kernel
