@@ -387,11 +387,19 @@ def dark_side(store, thickness_voxels, resolution):
 def match_elements(a, b, decimals=4):
     """Pair the elements of two stores of one grid: ``(ia, ib)`` index arrays.
 
-    Elements pair by position (rounded to ``decimals`` of a voxel) and by
-    normal up to sign: of the elements of ``b`` at an element's position, the
+    Stores of the same elements (same voxels row by row, normals within
+    8 degrees) pair row by row.  Otherwise elements pair by position
+    (rounded to ``decimals`` of a voxel) and by normal up to sign: of the elements of ``b`` at an element's position, the
     one whose normal is closest to its own (``|n_a . n_b|`` at least 0.9,
     the same sign first).  Elements without a partner are left out.
     """
+    if ("ijk" in a and "ijk" in b and len(a["ijk"]) == len(b["ijk"]) and np.array_equal(a["ijk"], b["ijk"])
+            and ((a["normal"] * b["normal"]).sum(axis=1) > 0.99).all()):
+        # the same elements in the same order (a voxel's elements are ordered whatever the
+        # winding, workers.elements): row by row, as position and normal could not tell
+        # apart the parts of one floor split by a box standing on it
+        rows = np.arange(len(a["ijk"]), dtype=np.int64)
+        return rows, rows
     h = a["h"]
     key = lambda s: [tuple(r) for r in np.round(s["position"] / h, decimals)]
     at = {}

@@ -128,6 +128,11 @@ def test_match_elements_pairs_by_position_and_normal_up_to_sign():
          "normal": np.array([[0, 1, 0], [0, -1, 0], [0, -1, 0], [np.sqrt(0.5), np.sqrt(0.5), 0]], float)}
     ia, ib = sealed.match_elements(a, b)
     assert ia.tolist() == [0, 1, 2] and ib.tolist() == [0, 1, 2]
+    # stores of the same elements in the same order pair row by row
+    ijk = np.array([[0, 0, 0], [0, 0, 0], [1, 0, 0], [2, 0, 0]])
+    same = {**a, "ijk": ijk, "normal": -a["normal"]}
+    ia, ib = sealed.match_elements({**a, "ijk": ijk}, {**same, "normal": a["normal"][[0, 1, 2, 3]]})
+    assert ia.tolist() == [0, 1, 2, 3] and ib.tolist() == [0, 1, 2, 3]
     rel = sealed.relative_difference(np.array([[1.0, 2, 0], [0, 0, 0], [0, 1, 1]]),
                                      np.array([[1.5, 2.5, 0], [0, 0, 0], [1e-9, 1, 1]]))
     assert rel.tolist() == [0.5, 0.0, np.inf]
