@@ -8,7 +8,9 @@ fresh job directory, numba's cache warm from a first untimed run of each
 variant), the two variants alternating turn by turn so that the machine's
 drift between hours falls on both.  Per run: the voxels and the rows
 (elements) of the store, the visibility and propagation seconds and the
-sweeps (``timings.json``, ``radiosity/B`` attributes), the store's bytes.
+sweeps (``timings.json``, ``radiosity/B`` attributes), the store's bytes,
+and the emitters' radiated power (emission weight times column area,
+``workers.emission``) over their triangles' area.
 The table (medians of the turns) goes between ``<!-- bench:elements -->``
 markers of ``docs/elements.md`` with the date, machine, commit and command.
 """
@@ -40,7 +42,8 @@ NEW_PAGE = """# What surface elements cost
 The walk with one element a voxel and with `[voxelization] elements = true`
 (docs/method.md, *Surface elements*), on the same scenes, written by
 `python -m bench.elements`: the voxels, the rows of the store (elements), the
-visibility and propagation seconds, the sweeps and the store's bytes.
+visibility and propagation seconds, the sweeps, the store's bytes and the
+emitters' radiated power over their meshes'.
 
 <!-- bench:elements -->
 <!-- /bench:elements -->
@@ -80,7 +83,23 @@ def _run(config: Path, job: Path) -> dict:
     sweeps = int(g[schema.RADIOSITY_B.name].attrs["iterations"])
     return {"rows": int(len(count)), "voxels": int(np.count_nonzero(count)),
             "visibility": timings["seconds"]["visibility"], "propagate": timings["seconds"]["propagate"],
-            "sweeps": sweeps, "bytes": int(timings["store_bytes"])}
+            "sweeps": sweeps, "bytes": int(timings["store_bytes"]), "power": _emitted_share(config, g)}
+
+
+def _emitted_share(config: Path, g) -> float:
+    """The emitters' radiated power over their meshes' (sum of w * column area, against the triangles' area)."""
+    from pipeline.scene import load_scene
+    from workers.emission import triangle_areas, voxel_area
+
+    scene = load_scene(load_config(config))
+    exitance = np.asarray(g[schema.MATERIALS_EXITANCE.name][...])
+    emitting = exitance.max(axis=1) > 0
+    mesh = float(triangle_areas(scene.triangles)[emitting[scene.triangle_material]].sum())
+    material = g[schema.VOXELS_MATERIAL.name][...]
+    w = g[schema.VOXELS_EMISSION_WEIGHT.name][...].astype(np.float64)
+    h = float(g.attrs["voxel_size"])
+    sel = emitting[material]
+    return float((w[sel] * voxel_area(g[schema.VOXELS_NORMAL.name][...][sel])).sum() * h * h / mesh)
 
 
 def measure(turns: int = 2) -> list[str]:
@@ -102,7 +121,8 @@ def measure(turns: int = 2) -> list[str]:
                 r0 = runs[0]
                 row = (f"| {label} | {'elements' if e else 'one a voxel'} | {r0['voxels']} | {r0['rows']} | "
                        f"{med['visibility']:.1f} | {med['propagate']:.1f} | {r0['sweeps']} | "
-                       f"{med['propagate'] / max(r0['sweeps'], 1):.3f} | {r0['bytes'] / 1e6:.1f} |")
+                       f"{med['propagate'] / max(r0['sweeps'], 1):.3f} | {r0['bytes'] / 1e6:.1f} | "
+                       f"{r0['power']:.4f} |")
                 print(row, flush=True)
                 rows.append(row)
     return rows
@@ -115,7 +135,7 @@ def main(turns, no_write):
     """Time the walk without and with surface elements and write docs/elements.md."""
     rows = measure(turns)
     header = ["| scene | model | voxels | rows of the store | visibility s | propagate s | sweeps | s per sweep "
-              "| store MB |", "|---|---|---|---|---|---|---|---|---|"]
+              "| store MB | emitted / mesh power |", "|---|---|---|---|---|---|---|---|---|---|"]
     if no_write:
         return
     prov = provenance(command_line())

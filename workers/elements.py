@@ -57,6 +57,8 @@ class Elements(NamedTuple):
     area : (N,) float64 surface area of its piece in the voxel, voxel^2 (the
         voxelizer's area weights: over all elements of one side they sum to
         the mesh area exactly)
+    clipped : (N,) float64, its part's area inside the voxel's cube, voxel^2
+        (the triangles clipped to the cube)
     covered : (N,) bool, its piece holds a pixel-centre sample (it covers
         its voxel's column; see ``workers.emission``)
     share : (N,) float64, its part of its piece's pixel shares (1 per pixel
@@ -80,6 +82,7 @@ class Elements(NamedTuple):
     material: np.ndarray
     object: np.ndarray
     area: np.ndarray
+    clipped: np.ndarray
     covered: np.ndarray
     share: np.ndarray
     front: np.ndarray
@@ -525,7 +528,7 @@ def build_elements(triangles, samples, triangle_object, triangle_material, objec
                        clipped[piece], keep, sign > 0)
     parts = np.diff(np.searchsorted(p_vox, np.arange(len(voxel_ijk) + 1)))[vox]
     return Elements(vox, np.ascontiguousarray(normal), mat, obj,
-                    p_area[piece], p_centre[piece], p_share[piece], sign > 0, np.ascontiguousarray(anchor[piece]),
+                    p_area[piece], clipped[piece], p_centre[piece], p_share[piece], sign > 0, np.ascontiguousarray(anchor[piece]),
                     np.ascontiguousarray(voxel_ijk, np.int32), first, proxy, hidden, parts.astype(np.int32))
 
 

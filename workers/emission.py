@@ -197,22 +197,23 @@ def emission_weights(normal, covered, share, crease, material, mesh_area, h, *, 
     return weight * scale[material]
 
 
-def element_emission_weights(normal, area, share, front):
+def element_emission_weights(normal, clipped, share, front):
     """Fraction of its material's exitance each surface element emits, ``(N,) float64``.
 
     An element whose piece holds pixel centres emits their pixel share, at
     most 1: a whole pixel inside a surface (every layer of a real surface has
     B = E locally: furnaces stay exact), half of one on an open outline
-    through the voxel's centre.  One without emits its area over the
-    column's, ``area / (1 / max|n_i|)``, at most 1.  Only the side the mesh's
-    faces point to emits: an emitter is one-sided.
+    through the voxel's centre.  One without (a sliver of the outline, a
+    triangle smaller than a pixel) emits its area inside the cube over the
+    column's, ``clipped / (1 / max|n_i|)``, at most 1.  Only the side the
+    mesh's faces point to emits: an emitter is one-sided.
 
-    normal : (N, 3) unit normals, area : (N,) voxel^2, share : (N,), front : (N,) bool
+    normal : (N, 3) unit normals, clipped : (N,) voxel^2, share : (N,), front : (N,) bool
     (``workers.elements.Elements``).
     """
     column = voxel_area(normal)
     share = np.where(share > 1.0 - 1e-5, 1.0, share)  # sums of float32 shares: snap the whole ones
-    weight = np.where(share > 0, np.minimum(share, 1.0), np.minimum(np.asarray(area, np.float64) / column, 1.0))
+    weight = np.where(share > 0, np.minimum(share, 1.0), np.minimum(np.asarray(clipped, np.float64) / column, 1.0))
     return np.where(front, weight, 0.0)
 
 

@@ -145,7 +145,7 @@ def _elements(scene, grid, depth, tri_grid, priority, names, reflectance, exitan
     count = np.zeros(len(el.voxel), np.int32)
     count[el.first[:-1][np.diff(el.first) > 0]] = np.diff(el.first)[np.diff(el.first) > 0]
     children = leaf_elements(build_octree(el.voxel_ijk, depth), el.first)
-    weight = np.where(el.hidden, 0.0, element_emission_weights(el.normal, el.area, el.share, el.front))
+    weight = np.where(el.hidden, 0.0, element_emission_weights(el.normal, el.clipped, el.share, el.front))
     # an emitter smaller than its voxels would radiate their whole cubes: scaled to its mesh power
     mesh_area = np.bincount(scene.triangle_material, weights=triangle_areas(scene.triangles), minlength=len(names))
     power = np.bincount(el.material, weights=weight * voxel_area(el.normal) * grid.h**2, minlength=len(names))
