@@ -282,3 +282,27 @@ def test_furnace_of_elements_is_exact(tmp_path, split):
           f"{int((hits == -1).sum())} of {int((hits >= -1).sum())} lines miss, B / exact in [{b.min():.6f}, {b.max():.6f}]")
     assert (hits == -1).sum() == 0
     assert np.abs(b - 1).max() < 1e-4
+
+
+@slow
+def test_element_lines_are_integer_only():
+    # compile the element walk afresh and read numba's type map: no float anywhere (its
+    # element test, inlined, included)
+    import numba
+
+    from reference.scenes import box_shell
+    from workers.bundles import ElementSet, Octree
+    from workers.element_lines import element_hit, leaf_elements
+    from workers.octree import build_octree
+
+    ijk, nq, _ = box_shell(4)
+    n = len(ijk)
+    children = leaf_elements(build_octree(ijk, 3), np.arange(n + 1))
+    el = ElementSet(ijk, nq, np.zeros((n, 3), np.int32), np.ones(n, np.int32), np.arange(n, dtype=np.int32),
+                    np.ones(n, np.int8), np.zeros(n, np.int32))
+    fresh = numba.njit(element_hit.py_func)
+    hit = fresh(Octree(children, 3, np.array([6, 6, 6], np.int64)), el, 0, (np.int64(1), np.int64(2), np.int64(3)))
+    assert hit >= 0  # a closed shell: every line meets it
+    cres = fresh.overloads[fresh.signatures[0]]
+    types = {str(t) for t in cres.type_annotation.typemap.values()}
+    assert types and not any("float" in t or "complex" in t for t in types), types
