@@ -83,38 +83,26 @@ def seen_voxels(job_dir, oversample=2) -> np.ndarray:
     seen voxels a comparison measures what the images show.
     """
     from pipeline.config import load_config
-    from pipeline.stages.visibility import facing_elements
-    from workers.render import camera_rays, hit_ids
+    from workers.render import camera_rays, element_ids, hit_ids
 
     group, job = open_store(job_dir)
     config = load_config(job.config_path)
     children = np.asarray(group[schema.OCTREE_CHILDREN.name][...])
     seen = np.zeros(group[schema.VOXELS_IJK.name].shape[0], bool)
-    rows = voxel_rows(group)
+    grid = (children, int(group.attrs["octree_depth"]), np.array(group.attrs["grid_dims"], np.int64),
+            np.array(group.attrs["grid_origin"], np.float64), float(group.attrs["voxel_size"]))
+    # the walk's voxels may hold several surface elements: the one each ray faces
+    elements = len(voxel_rows(group)) != len(seen)
+    if elements:
+        faces = (group[schema.ELEMENTS_COUNT.name][...], group[schema.VOXELS_NORMAL.name][...],
+                 group[schema.ELEMENTS_ANCHOR.name][...])
     for cam in config.cameras:
         origin, dirs = camera_rays(cam.position, cam.look_at, cam.up, cam.fov, oversample * cam.width,
                                    oversample * cam.height)
-        ids = hit_ids(children, int(group.attrs["octree_depth"]), np.array(group.attrs["grid_dims"], np.int64),
-                      np.array(group.attrs["grid_origin"], np.float64), float(group.attrs["voxel_size"]), origin, dirs)
-        if len(rows) == len(seen):
-            seen[ids[ids >= 0]] = True
-        else:  # the walk's voxels hold surface elements: the one each ray faces
-            seen[facing_elements(_elements(group), ids, dirs, origin)] = True
+        ids = element_ids(*grid, origin, dirs, *faces) if elements else hit_ids(*grid, origin, dirs)
+        seen[ids[ids >= 0]] = True
     return seen
 
-
-def _elements(group):
-    """The surface elements of a job's store as ``pipeline.stages.visibility.facing_elements`` reads them."""
-    import types
-
-    from workers.grid import Grid
-
-    grid = Grid(tuple(group.attrs["grid_origin"]), float(group.attrs["voxel_size"]), tuple(group.attrs["grid_dims"]))
-    ijk = np.asarray(group[schema.VOXELS_IJK.name][...])
-    return types.SimpleNamespace(
-        n=len(ijk), ijk=ijk, grid=grid, anchor=np.asarray(group[schema.ELEMENTS_ANCHOR.name][...]),
-        count=np.asarray(group[schema.ELEMENTS_COUNT.name][...]),
-        normal=np.asarray(group[schema.VOXELS_NORMAL.name][...], np.float64))
 
 
 def subset_reference(reference, keep) -> dict:

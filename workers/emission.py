@@ -191,7 +191,17 @@ def emission_weights(normal, covered, share, crease, material, mesh_area, h, *, 
     if rim is not None:
         weight = np.where(rim, np.minimum(rim_area / column, 1.0), weight)
         weight = fill_rims(weight, column * h * h, rim, material, mesh_area)
-    power = np.bincount(material, weights=weight * column * h * h, minlength=len(mesh_area))
+    return scaled_to_mesh_power(weight, column * h * h, material, mesh_area)
+
+
+def scaled_to_mesh_power(weight, area, material, mesh_area):
+    """``weight (N,)`` with each emitter whose voxels would radiate more than 1.5 times its mesh power
+    scaled to exactly its mesh power: it is smaller than its voxels.
+
+    area : (N,) world units^2 one row stands for (its column), material : (N,) int,
+    mesh_area : (M,) world units^2 per material.
+    """
+    power = np.bincount(material, weights=weight * area, minlength=len(mesh_area))
     too_big = power > 1.5 * mesh_area
     scale = np.where(too_big, mesh_area / np.where(power > 0, power, 1.0), 1.0)
     return weight * scale[material]

@@ -323,6 +323,32 @@ def _prepare(octree, origin, h, ray_origin, ray_dirs):
     return Octree(np.ascontiguousarray(children, np.int32), np.int64(depth), dims), o, flat, shape
 
 
+@kernel(parallel=True)
+def _element_ids_kernel(octree, o, dirs, count, normals, anchor):
+    n = dirs.shape[0]
+    out = np.empty(n, np.int32)
+    for chunk in prange((n + _CHUNK - 1) // _CHUNK):
+        cell = np.empty(3, np.int64)
+        for p in range(chunk * _CHUNK, min(n, (chunk + 1) * _CHUNK)):
+            first, _ = _cast(octree, o, dirs[p], cell)
+            out[p] = EMPTY if first == EMPTY else _facing(first, count, normals, anchor, cell, o, dirs[p])
+    return out
+
+
+def element_ids(children, depth, dims, origin, h, ray_origin, ray_dirs, count, normals, anchor):
+    """The surface element each ray sees: of its voxel's, the one :func:`render` shades.
+
+    As :func:`hit_ids`, with the elements' ``count (N,) int32``, ``normals
+    (N, 3)`` and ``anchor (N, 3) int32`` (``pipeline.schema.ELEMENTS_COUNT``,
+    ``VOXELS_NORMAL``, ``ELEMENTS_ANCHOR``).  Returns ``(H, W) int32``
+    element ids, ``EMPTY`` where the ray leaves the grid.
+    """
+    octree, o, flat, shape = _prepare(Octree(children, depth, dims), origin, h, ray_origin, ray_dirs)
+    ids = _element_ids_kernel(octree, o, flat, np.ascontiguousarray(count, np.int32),
+                              np.ascontiguousarray(normals, np.float32), np.ascontiguousarray(anchor, np.int32))
+    return ids.reshape(shape)
+
+
 def hit_ids(children, depth, dims, origin, h, ray_origin, ray_dirs):
     """First voxel hit by each ray.
 

@@ -526,13 +526,13 @@ def voxelize(triangles, corner_normals, triangle_material, material_priority, di
         Area of the voxel's material's surface inside it, in voxel^2: every
         triangle's area is spread over its samples, so the sum over voxels is
         the mesh area exactly.
-    samples : VoxelSamples, only if ``with_samples`` (after the others)
     share : (N,) float64, only if ``with_centred``
         Pixel share of the voxel's material's samples: 1 per pixel centre
         inside a triangle, 1/2 on an outline edge, the angle's share at an
         outline vertex, 1 per edge sample of a triangle with no outline edge.
         Below 1 only on the outline of an open surface; 0 in the ring of edge
         voxels around it.
+    samples : VoxelSamples, only if ``with_samples`` (returned after the others)
 
     Raises
     ------

@@ -63,7 +63,6 @@ from pipeline.stores import (
 )
 from workers import jit
 from workers.buried import buried_voxels
-from workers.elements import ANCHOR_SCALE
 from workers.propagate import weight_scales
 from workers.sphere import discrete_sphere
 
@@ -216,44 +215,17 @@ def unseen_elements(job, vox, cameras, rows):
     """
     if not cameras:
         return None
-    from workers.render import camera_rays, hit_ids
+    from workers.render import camera_rays, element_ids
 
     seen = np.zeros(vox.n, bool)
     for chunk in rows():
         seen[np.unique(chunk[chunk >= 0])] = True
     for cam in cameras:
         origin, dirs = camera_rays(cam.position, cam.look_at, cam.up, cam.fov, cam.width, cam.height)
-        ids = hit_ids(vox.children, vox.depth, np.array(vox.grid.dims, np.int64), np.array(vox.grid.origin),
-                      vox.grid.h, origin, dirs)
-        seen[facing_elements(vox, ids, dirs, origin)] = True
+        ids = element_ids(vox.children, vox.depth, np.array(vox.grid.dims, np.int64), np.array(vox.grid.origin),
+                          vox.grid.h, origin, dirs, vox.count, vox.normal, vox.anchor)
+        seen[ids[ids >= 0]] = True
     return ~seen
-
-
-def facing_elements(vox, first, dirs, origin):
-    """The element each camera ray sees: of its voxel's (``first`` ``(...)`` its first element, -1 none),
-    the one that faces the ray with the camera in front of its plane, else the one facing it most squarely.
-
-    ``dirs (..., 3)`` world directions, ``origin (3,)`` world; returns the
-    element ids of the rays that hit, ``(K,) int64``.
-    """
-    hit = first >= 0
-    f = first[hit].astype(np.int64)
-    d = np.asarray(dirs, np.float64)[hit]
-    anchor = vox.grid.centres(vox.ijk) + vox.anchor / ANCHOR_SCALE * vox.grid.h
-    best = f.copy()
-    best_dn = np.full(len(f), np.inf)
-    chosen = np.zeros(len(f), bool)
-    for k in range(int(vox.count.max()) if vox.n else 0):
-        e = f + k
-        valid = k < vox.count[f]
-        e = np.where(valid, e, f)
-        dn = (vox.normal[e] * d).sum(axis=1)
-        ahead = (vox.normal[e] * (np.asarray(origin) - anchor[e])).sum(axis=1) > 0
-        good = valid & (dn < 0) & ahead & ~chosen
-        best = np.where(good, e, np.where(~chosen & valid & (dn < best_dn), e, best))
-        best_dn = np.where(valid & (dn < best_dn), dn, best_dn)
-        chosen |= good
-    return np.unique(best)
 
 
 def _existing(group, method):

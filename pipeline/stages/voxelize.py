@@ -21,6 +21,7 @@ from workers.emission import (
     emission_weights,
     voxel_area,
     emitter_rims,
+    scaled_to_mesh_power,
     thin_counts,
     triangle_areas,
 )
@@ -148,9 +149,7 @@ def _elements(scene, grid, depth, tri_grid, priority, names, reflectance, exitan
     weight = np.where(el.hidden, 0.0, element_emission_weights(el.normal, el.clipped, el.share, el.front))
     # an emitter smaller than its voxels would radiate their whole cubes: scaled to its mesh power
     mesh_area = np.bincount(scene.triangle_material, weights=triangle_areas(scene.triangles), minlength=len(names))
-    power = np.bincount(el.material, weights=weight * voxel_area(el.normal) * grid.h**2, minlength=len(names))
-    too_big = power > 1.5 * mesh_area
-    weight = weight * np.where(too_big, mesh_area / np.where(power > 0, power, 1.0), 1.0)[el.material]
+    weight = scaled_to_mesh_power(weight, voxel_area(el.normal) * grid.h**2, el.material, mesh_area)
     # a voxel of several parts (an edge, a corner, a contact) is a crease: its
     # sides are no emitter's open outline (workers.silhouette)
     return Voxels(np.ascontiguousarray(el.voxel_ijk[el.voxel]), el.normal, quantize_normals(el.normal),
