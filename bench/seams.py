@@ -48,7 +48,7 @@ from reference import sealed
 
 PAGE = ROOT / "docs" / "seams.md"
 PAGE_HEAD = ("# Seams, thin walls and flipped sheets\n\nWritten by `python -m bench.seams`, not by hand: the "
-             "leak targets of issue 21 (surface elements) on the code as it is.\n")
+             "leak targets of issue 21 (surface elements), both visibility methods.\n")
 RADIUS = {24: 8, 48: 12, 96: 12}
 METHODS = ("walk", "parallel")
 OFFICES = {

@@ -171,8 +171,8 @@ def test_sealed_room_does_not_see_the_sky(office, case, resolution, method):
     f = sealed.sky_leak(black, bright, mask)
     print(f"sealed office {case}, {resolution}, {method}: {f}")
     assert f["interior"] > 1000 and f["median"] > 0.1  # the room is there and lit
-    # measured today: nearly every interior element differs (2,139 of 2,167 with the box at
-    # resolution 24), by up to 2% of the sky's exitance at 24 (16-22% tilted), 16-17% at 48
+    # with one element a voxel (the parallel lines) nearly every interior element differs
+    # (python -m bench.seams, docs/seams.md)
     assert f["differ"] == 0 and f["identical"]
 
 
@@ -213,8 +213,7 @@ def test_wall_lit_on_one_side_is_black_on_the_other(tmp_path, thickness, method)
           f"{int(dark.sum())} dark elements lit")
     assert dark.sum() > 1000 and lit.sum() > 1000
     assert (b[lit] > 0).mean() > 0.9
-    # measured today: every dark element lit, up to 0.08 (walk) and 0.10 (parallel) W/m^2 behind
-    # the thin walls, 2e-6 and 5e-4 behind the thick one
+    # with one element a voxel every dark element is lit (docs/seams.md)
     assert b[dark].max() == 0.0
 
 
@@ -238,8 +237,7 @@ def test_flipped_sheet_gives_the_same_radiosity(tmp_path, method):
     assert (a["b"][ia][floor] > 0).any()  # the floor is lit
     rel = sealed.relative_difference(a["b"][ia], b["b"][ib])
     print(f"flipped sheet, {method}: floor max rel {rel[floor].max():.3g}, rest {rel[~floor].max():.3g}")
-    # measured today: the flipped floor faces the black ground (relative difference 1), the
-    # walls it lit 1.7-4x off
+    # with one element a voxel the flipped floor faces the black ground (docs/seams.md)
     assert rel.max() <= 1e-6
 
 
