@@ -257,6 +257,59 @@ def verify(job_dir):
     sys.exit(0 if report.clean else 1)
 
 
+@main.command()
+@click.argument("job_dir", type=click.Path(file_okay=False, exists=True))
+@click.argument("points", type=click.Path(dir_okay=False, exists=True))
+@click.option("--name", help="stem of the output files sensors/NAME.csv and .npz (default: the points file's stem)")
+@click.option("--rays", type=click.IntRange(16, 1 << 20), default=4096, show_default=True,
+              help="rays each point gathers along")
+@_fail_cleanly
+def probe(job_dir, points, name, rays):
+    """Irradiance and illuminance at the points of POINTS (x y z dx dy dz per line), from a finished job's store."""
+    from pipeline.config import SensorSpec
+    from pipeline.results import open_results
+    from pipeline.stages.sensors import SENSORS_DIR
+
+    results = open_results(job_dir)
+    spec = SensorSpec(name=name or Path(points).stem, points=Path(points).resolve(), rays=rays)
+    f = results.measure_set(spec)
+    click.echo(f"sensors    {f['points']} points -> {Path(job_dir).resolve() / SENSORS_DIR / spec.name}.csv")
+    click.echo(f"lux        mean {f['lux_mean']:.4g}  min {f['lux_min']:.4g}  max {f['lux_max']:.4g}  "
+               f"uniformity {f['uniformity']:.3f}")
+
+
+@main.command()
+@click.argument("job_dir", type=click.Path(file_okay=False, exists=True))
+@click.option("--format", "formats", type=click.Choice(["ply", "glb"]), multiple=True,
+              help="file formats (default both)")
+@click.option("--max-edge", type=click.FloatRange(0.0), default=2.0, show_default=True,
+              help="split triangles with an edge longer than this many voxels (0: as they are)")
+@_fail_cleanly
+def export(job_dir, formats, max_edge):
+    """Each object's mesh with per-vertex B, irradiance and lux, and colours: JOBDIR/mesh/NAME.ply and .glb."""
+    from pipeline.export import FORMATS, export as export_meshes
+
+    export_meshes(job_dir, formats or FORMATS, max_edge)
+
+
+@main.command("view-factors")
+@click.argument("job_dir", type=click.Path(file_okay=False, exists=True))
+@click.option("--scheduler", help="address of an existing dask scheduler")
+@click.option("--workers", type=int, help="LocalCluster worker processes")
+@_fail_cleanly
+def view_factors(job_dir, scheduler, workers):
+    """Surface-to-surface view factors (and to the sky) from a job's stored visibility: view_factors.csv / .npz.
+
+    Resumes the job (nothing is traced or solved again when it has finished)
+    and streams the store once per three surfaces.
+    """
+    from pipeline.job import resume as resume_job
+
+    _check_workers(workers)
+    with _interruptible(Path(job_dir)):
+        resume_job(job_dir, scheduler=scheduler, workers=workers, view_factors=True)
+
+
 @contextlib.contextmanager
 def _interruptible(job_dir: Path):
     # Ctrl-C is a normal way to stop a long job: say how to go on, no traceback.

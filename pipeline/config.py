@@ -36,10 +36,13 @@ class ObjectSpec:
     mesh : absolute path of a file trimesh can load (OBJ+MTL, PLY, STL, glTF/GLB).
     material : name of a ``[materials.NAME]`` table that overrides the mesh's own
         materials, or None to use the mesh's MTL ``Kd`` / ``Ke``.
+    name : what the result tables call it (``surfaces.csv``, the view factors),
+        or None for the mesh file's stem.
     """
 
     mesh: Path
     material: str | None = None
+    name: str | None = None
 
 
 @dataclass(frozen=True)
@@ -110,7 +113,8 @@ class PropagationSpec:
 
 @dataclass(frozen=True)
 class CameraSpec:
-    """A pinhole camera; ``fov`` is the vertical field of view in degrees."""
+    """A pinhole camera; ``fov`` is the vertical field of view in degrees; ``exposure`` the PNG's linear
+    multiplier of the radiance, or None for one picked from the image."""
 
     name: str
     position: tuple[float, float, float]
@@ -119,6 +123,28 @@ class CameraSpec:
     fov: float = 40.0
     width: int = 256
     height: int = 256
+    exposure: float | None = None
+
+
+@dataclass(frozen=True)
+class SensorSpec:
+    """A set of sensor points: a grid on a plane, or a file of points (``pipeline.stages.sensors``).
+
+    name : stem of its files ``sensors/NAME.csv`` and ``.npz``
+    points : a file of ``x y z dx dy dz`` lines (Radiance's rtrace input), or None for a grid
+    axis : the grid's plane is perpendicular to this axis, its sensors face ``+axis`` (``"-z"``: down)
+    height : the plane's coordinate along the axis, world units
+    spacing : between grid points, world units; margin : kept from the scene's bounds, world units
+    rays : rays each point gathers along
+    """
+
+    name: str
+    points: Path | None = None
+    axis: str = "z"
+    height: float | None = None
+    spacing: float | None = None
+    margin: float = 0.0
+    rays: int = 4096
 
 
 @dataclass(frozen=True)
@@ -150,6 +176,7 @@ class JobConfig:
     propagation: PropagationSpec = PropagationSpec()
     cameras: tuple[CameraSpec, ...] = ()
     cluster: ClusterSpec = ClusterSpec()
+    sensors: tuple[SensorSpec, ...] = ()
 
     def replace(self, **changes) -> "JobConfig":
         return dataclasses.replace(self, **changes)
@@ -203,6 +230,9 @@ KEYS: tuple[Key, ...] = (
     Key("[[objects]]", "material", "string", None,
         "name of a `[materials.NAME]` table that overrides the mesh's own materials; without it the "
         "MTL's `Kd` gives the reflectance and `Ke` the exitance (meshes without an MTL need it)"),
+    Key("[[objects]]", "name", "string", None,
+        "what the result tables (`surfaces.csv`, the view factors) call the object; without it the mesh "
+        "file's stem, with `#2`, `#3`... where two objects would share one"),
     Key("[materials.NAME]", "reflectance", "vector", REQUIRED,
         "RGB reflectance, the paper's rho; a table applies only to the objects whose `material` names it, "
         "and a table no object names is reported with a warning",
@@ -258,6 +288,24 @@ KEYS: tuple[Key, ...] = (
     Key("[[cameras]]", "fov", "number", _C.fov, "vertical field of view in degrees", lo=0.0, lo_open=True, hi=179.0),
     Key("[[cameras]]", "width", "integer", _C.width, "image width in pixels", lo=1, hi=16384),
     Key("[[cameras]]", "height", "integer", _C.height, "image height in pixels", lo=1, hi=16384),
+    Key("[[cameras]]", "exposure", "number", _C.exposure,
+        "the PNG's linear multiplier of the radiance (W/(m² sr)), fixed so that runs compare; without it one "
+        "is picked from the image (its 99th percentile of luminance at 0.9); the EXR is never scaled",
+        lo=0.0, lo_open=True),
+    Key("[[sensors]]", "name", "string", "sensors0",
+        "stem of the sensor set's files `sensors/NAME.csv` and `.npz`: a plain file stem", shown='"sensors0", ...'),
+    Key("[[sensors]]", "points", "path", None,
+        "a file of sensor points, one `x y z dx dy dz` per line (position, the way it faces; Radiance's "
+        "rtrace input), relative to the config file; without it the set is a grid (`height`, `spacing`)"),
+    Key("[[sensors]]", "axis", "string", SensorSpec.axis,
+        "a grid's plane is perpendicular to this axis and its sensors face along it; `-z` faces down",
+        choices=("x", "y", "z", "-x", "-y", "-z")),
+    Key("[[sensors]]", "height", "number", None, "a grid's plane: its coordinate along `axis`, world units"),
+    Key("[[sensors]]", "spacing", "number", None, "a grid's pitch, world units", lo=0.0, lo_open=True),
+    Key("[[sensors]]", "margin", "number", SensorSpec.margin,
+        "a grid keeps this far inside the scene's bounds on its plane, world units", lo=0.0),
+    Key("[[sensors]]", "rays", "integer", SensorSpec.rays,
+        "rays each sensor gathers along (cosine-distributed over its hemisphere)", lo=16, hi=1 << 20),
     Key("[cluster]", "workers", "integer", ClusterSpec.workers,
         "LocalCluster worker processes; 0 is one per core", lo=0),
     Key("[cluster]", "scheduler", "string", ClusterSpec.scheduler,
@@ -492,8 +540,11 @@ def parse_config(raw: dict, source: Path) -> JobConfig:
         if material is not None and material not in materials:
             r.fail("material", f"no [materials.{tomlwrite.key(material)}] table "
                                f"(defined: {', '.join(map(tomlwrite.key, sorted(materials))) or 'none'})")
+        name = r.read("name")
+        if name is not None and not str(name).strip():
+            r.fail("name", "must not be empty")
         r.done()
-        objects.append(ObjectSpec(mesh=mesh.resolve(), material=material))
+        objects.append(ObjectSpec(mesh=mesh.resolve(), material=material, name=name))
     unused = sorted(set(materials) - {o.material for o in objects})
     if unused:
         # a table no object names changes nothing: MTL materials are not overridden by name
@@ -558,6 +609,7 @@ def parse_config(raw: dict, source: Path) -> JobConfig:
             fov=r.read("fov"),
             width=r.read("width"),
             height=r.read("height"),
+            exposure=r.read("exposure"),
         )
         fwd = [b - a for a, b in zip(cam.position, cam.look_at)]
         if math.hypot(*fwd) == 0.0:
@@ -572,6 +624,34 @@ def parse_config(raw: dict, source: Path) -> JobConfig:
             r.fail("name", f"duplicate camera name {cam.name!r} (names are image file names, told apart without case)")
         r.done()
         cameras.append(cam)
+
+    sens_raw = raw.get("sensors", [])
+    if not isinstance(sens_raw, list):
+        raise ConfigError(f"{source}: sensors: must be an array of tables [[sensors]]")
+    sensors = []
+    for n, table in enumerate(sens_raw):
+        r = _Reader(source, "[[sensors]]", table, where=f"[[sensors]] #{n + 1}")
+        points = r.read("points")
+        if points is not None:
+            points = Path(points) if Path(points).is_absolute() else source.parent / points
+            if not points.is_file():
+                r.fail("points", f"file not found: {points}")
+            points = points.resolve()
+        sensor = SensorSpec(name=r.read("name", f"sensors{n}"), points=points, axis=r.read("axis"),
+                            height=r.read("height"), spacing=r.read("spacing"), margin=r.read("margin"),
+                            rays=r.read("rays"))
+        if points is None and (sensor.height is None or sensor.spacing is None):
+            r.fail("height" if sensor.height is None else "spacing",
+                   "a grid of sensors needs both height and spacing (or give a points file)")
+        if points is not None and (sensor.height is not None or sensor.spacing is not None):
+            r.fail("points", "a points file and a grid (height, spacing) exclude each other")
+        problem = file_stem_problem(sensor.name)
+        if problem:
+            r.fail("name", problem)
+        if any(_same_file_name(x.name, sensor.name) for x in sensors):
+            r.fail("name", f"duplicate sensor set name {sensor.name!r}")
+        r.done()
+        sensors.append(sensor)
 
     r = _Reader(source, "[cluster]", raw.get("cluster", {}))
     tls = {}
@@ -590,6 +670,7 @@ def parse_config(raw: dict, source: Path) -> JobConfig:
     return JobConfig(
         source=source,
         objects=tuple(objects),
+        sensors=tuple(sensors),
         materials=materials,
         scene=scene,
         voxelization=vox,
@@ -614,7 +695,8 @@ def config_document(config: JobConfig) -> dict:
     v, p, c = config.visibility, config.propagation, config.cluster
     return {
         "objects": [
-            {"mesh": str(o.mesh), **({} if o.material is None else {"material": o.material})} for o in config.objects
+            {"mesh": str(o.mesh), **({} if o.material is None else {"material": o.material}),
+             **({} if o.name is None else {"name": o.name})} for o in config.objects
         ],
         "materials": {name: {"reflectance": vec(m.reflectance), "exitance": vec(m.exitance)}
                       for name, m in config.materials.items()},
@@ -631,8 +713,15 @@ def config_document(config: JobConfig) -> dict:
         },
         "cameras": [
             {"name": cam.name, "position": vec(cam.position), "look_at": vec(cam.look_at), "up": vec(cam.up),
-             "fov": float(cam.fov), "width": cam.width, "height": cam.height}
+             "fov": float(cam.fov), "width": cam.width, "height": cam.height,
+             **({} if cam.exposure is None else {"exposure": float(cam.exposure)})}
             for cam in config.cameras
+        ],
+        "sensors": [
+            {"name": x.name, **({"points": str(x.points)} if x.points is not None else
+                                {"axis": x.axis, "height": float(x.height), "spacing": float(x.spacing),
+                                 "margin": float(x.margin)}), "rays": x.rays}
+            for x in config.sensors
         ],
         "cluster": {
             "workers": c.workers, "connect_timeout": float(c.connect_timeout), "worker_wait": float(c.worker_wait),

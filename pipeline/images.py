@@ -177,3 +177,38 @@ def write_png(path, rgb8):
             f.write(data)
             f.flush()
             os.fsync(f.fileno())
+
+
+# A perceptually ordered map from dark blue through green to yellow (viridis'
+# stops, sampled every eighth): false colour reads as "more" left to right.
+FALSE_COLOUR_STOPS = np.array([
+    [68, 1, 84], [71, 44, 122], [59, 81, 139], [44, 113, 142], [33, 144, 141],
+    [39, 173, 129], [92, 200, 99], [170, 220, 50], [253, 231, 37]], np.float64)
+
+
+def false_colour(values, top):
+    """``(H, W, 3) uint8`` of scalar ``values (H, W)`` mapped linearly from 0 to ``top`` onto the stops.
+
+    NaN (rays that left the grid) shows black; values above ``top`` clip to the last stop.
+    """
+    v = np.asarray(values, np.float64)
+    x = np.clip(np.nan_to_num(v, nan=0.0) / top if top > 0 else np.zeros_like(v), 0.0, 1.0) * (len(FALSE_COLOUR_STOPS) - 1)
+    i = np.minimum(np.floor(x).astype(np.int64), len(FALSE_COLOUR_STOPS) - 2)
+    f = (x - i)[..., None]
+    rgb = FALSE_COLOUR_STOPS[i] * (1.0 - f) + FALSE_COLOUR_STOPS[i + 1] * f
+    rgb[np.isnan(v)] = 0.0
+    return np.round(rgb).astype(np.uint8)
+
+
+def nice_top(values):
+    """A round upper end (1, 2 or 5 times a power of ten) for a false-colour scale: at the 99th percentile."""
+    v = np.asarray(values, np.float64)
+    v = v[np.isfinite(v)]
+    p = float(np.percentile(v, 99)) if v.size else 0.0
+    if not p > 0:
+        return 1.0
+    base = 10.0 ** np.floor(np.log10(p))
+    for m in (1.0, 2.0, 5.0, 10.0):
+        if m * base >= p:
+            return m * base
+    return 10.0 * base

@@ -23,7 +23,9 @@ from pipeline.cluster import check_workers, open_client, security_for
 from pipeline.config import JobConfig, dump_config, load_config
 from pipeline.errors import directory_error, disk_full, is_disk_full, user_message
 from pipeline.progress import say
-from pipeline.stages import propagation_stage, render_stage, visibility_stage, voxelize_stage
+from pipeline.stages import outputs_stage, propagation_stage, render_stage, visibility_stage, voxelize_stage
+from pipeline.report import write_report
+from pipeline.stages.sensors import sensors_stage
 from pipeline.integrity import ChunkDamage
 from pipeline.stores import JobDir, atomic_write_bytes, atomic_write_json, drop_shard_marker
 
@@ -46,6 +48,8 @@ class JobResult:
     iterations: int = 0
     converged: bool = False
     damage: list = field(default_factory=list)  # what was found damaged, set aside and computed again
+    energy: dict = field(default_factory=dict)  # the power balance (pipeline.stages.outputs, energy.json)
+    sensors: dict = field(default_factory=dict)  # per sensor set its figures (pipeline.stages.sensors)
 
 
 def default_job_dir(config_path) -> Path:
@@ -54,7 +58,7 @@ def default_job_dir(config_path) -> Path:
 
 
 def run(config: JobConfig | str | Path, out, *, scheduler: str | None = None, workers: int | None = None, verbose=True,
-        force=False) -> JobResult:
+        force=False, view_factors=False) -> JobResult:
     """Run (or resume) a job.
 
     Parameters
@@ -65,6 +69,7 @@ def run(config: JobConfig | str | Path, out, *, scheduler: str | None = None, wo
     workers : LocalCluster worker count (overrides ``[cluster] workers``).
     force : run even if the estimate (``pipeline.plan``) says the store cannot fit the free disk or the
         peak memory this machine's RAM; without it such a job is refused with a UserError.
+    view_factors : also write the surfaces' view factors (``pipeline.stages.outputs``).
     """
     if not isinstance(config, JobConfig):
         config = load_config(config)
@@ -136,13 +141,23 @@ def run(config: JobConfig | str | Path, out, *, scheduler: str | None = None, wo
         result.converged = bool(rad.history and rad.history[-1]["bound"] < config.propagation.tolerance)
 
         t0 = time.perf_counter()
+        job.set_status(stage="outputs")
+        result.energy = outputs_stage(config, job, vox, vis, rad, verbose, with_view_factors=view_factors)
+        result.sensors = sensors_stage(config, job, vox, rad.b, verbose)
+        t["outputs"] = time.perf_counter() - t0
+
+        t0 = time.perf_counter()
         job.set_status(stage="render")
-        result.images = render_stage(config, job, vox, rad.b, verbose)
+        result.images = render_stage(config, job, vox, rad.b, verbose, h=rad.h)
         t["render"] = time.perf_counter() - t0
 
         result.timings = t
         store_bytes = sum(p.stat().st_size for p in job.store_path.rglob("*") if p.is_file())
         atomic_write_json(job.root / "timings.json", {"seconds": t, "store_bytes": store_bytes, "voxels": vox.n})
+        write_report(job, config, t, {
+            "elements": vox.n, "voxels": vox.voxels, "directions |Σ_R|": result.directions,
+            "visibility reused": result.visibility_reused, "sweeps": result.iterations,
+            "converged": result.converged, "store MB": f"{store_bytes / 1e6:.1f}"})
         job.set_status(stage="done", finished=True, store_bytes=store_bytes)
         say(
             "done         " + ", ".join(f"{k} {v:.1f}s" for k, v in t.items()) + f"; store {store_bytes / 1e6:.1f} MB",
@@ -220,13 +235,13 @@ def _warn_if_dark(config: JobConfig, vox):
 
 
 def resume(job_dir, *, scheduler: str | None = None, workers: int | None = None, verbose=True,
-           force=False) -> JobResult:
-    """Finish an interrupted job from its own resolved config."""
+           force=False, view_factors=False) -> JobResult:
+    """Finish an interrupted job from its own resolved config (``view_factors``: as :func:`run`)."""
     job = JobDir(job_dir)
     if not job.config_path.is_file():
         raise FileNotFoundError(f"{job.root}: not a job directory (no config.toml)")
     return run(load_config(job.config_path), job.root, scheduler=scheduler, workers=workers, verbose=verbose,
-               force=force)
+               force=force, view_factors=view_factors)
 
 
 def status(job_dir) -> dict:

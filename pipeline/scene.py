@@ -51,6 +51,10 @@ class Scene:
     materials : tuple[MaterialSpec, ...]
         Distinct materials, named after the config table (``white``) or, for a
         mesh's own material, ``"<mesh stem>:<MTL name>"`` (``cornell_box:red``).
+    triangle_object : (T,) int32
+        The ``[[objects]]`` entry (mesh file) of each triangle, in config order.
+    object_names : tuple[str, ...]
+        Its ``name``, else the mesh file's stem; ``#2``, ``#3``... keep them distinct.
     """
 
     triangles: np.ndarray
@@ -59,6 +63,8 @@ class Scene:
     materials: tuple
     triangle_surface: np.ndarray = None
     surface_closed: np.ndarray = None
+    triangle_object: np.ndarray = None
+    object_names: tuple = ()
 
     def bounds(self) -> tuple[np.ndarray, np.ndarray]:
         """Smallest and largest corner coordinates, two (3,) float64 arrays."""
@@ -83,7 +89,7 @@ def load_scene(config: JobConfig) -> Scene:
         if obj.material is not None:
             table.add(config.materials[obj.material])
 
-    triangles, normals, material_ids, surfaces, closed = [], [], [], [], []
+    triangles, normals, material_ids, surfaces, closed, objects = [], [], [], [], [], []
     for obj in config.objects:
         override = None if obj.material is None else table.add(config.materials[obj.material])
         first = len(triangles)
@@ -95,6 +101,7 @@ def load_scene(config: JobConfig) -> Scene:
         label, shut = surface_components(np.concatenate(triangles[first:]))
         surfaces.append((label + sum(len(c) for c in closed)).astype(np.int32))
         closed.append(shut)
+        objects.append(np.full(sum(len(t) for t in triangles[first:]), len(objects), np.int32))
 
     return Scene(
         triangles=np.concatenate(triangles),
@@ -103,7 +110,23 @@ def load_scene(config: JobConfig) -> Scene:
         materials=tuple(table.materials),
         triangle_surface=np.concatenate(surfaces),
         surface_closed=np.concatenate(closed),
+        triangle_object=np.concatenate(objects),
+        object_names=object_names(config),
     )
+
+
+def object_names(config: JobConfig) -> tuple[str, ...]:
+    """Each ``[[objects]]`` entry's name: its ``name`` key, else its mesh file's stem, made distinct by ``#2``, ``#3``..."""
+    names, seen = [], set()
+    for obj in config.objects:
+        base = obj.name if obj.name is not None else obj.mesh.stem
+        name, n = base, 1
+        while name in seen:
+            n += 1
+            name = f"{base}#{n}"
+        seen.add(name)
+        names.append(name)
+    return tuple(names)
 
 
 # ----------------------------------------------------------------------------

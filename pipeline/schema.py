@@ -120,6 +120,8 @@ VOXELS_NORMAL_INT = _spec("voxels/normal_int", "int32", ("N", "3"), "1/4096",
                           "the normal rounded to integers (scale 4096), used by the visibility and the gather")
 VOXELS_CREASE = _spec("voxels/crease", "int8", ("N",), "1", "1 for a voxel on a crease (box edge or corner), 0 elsewhere")
 VOXELS_MATERIAL = _spec("voxels/material", "int32", ("N",), "index", "material of each element, row of materials/*")
+VOXELS_OBJECT = _spec("voxels/object", "int32", ("N",), "index",
+                      "the [[objects]] entry (mesh file) of each element; the store's attribute object_names names them")
 VOXELS_EMISSION_WEIGHT = _spec("voxels/emission_weight", "float32", ("N",), "1",
                                "fraction of its material's exitance the element emits")
 MATERIALS_REFLECTANCE = _spec("materials/reflectance", "float32", ("M", "3"), "1", "RGB reflectance rho in [0, 1)")
@@ -174,6 +176,10 @@ ELEMENTS_SURFACE = _spec("elements/surface", "int32", ("N",), "index",
 ELEMENTS_AREA = _spec("elements/area", "float64", ("N",), "voxel^2",
                       "area of each element's piece of surface in its voxel (0 with the parallel lines)")
 RADIOSITY_B = _spec("radiosity/B", "float32", ("N", "3"), "W/m^2", "RGB radiosity of each element")
+RADIOSITY_H = _spec("radiosity/H", "float32", ("N", "3"), "W/m^2",
+                    "RGB irradiance of each element: the light that reaches its front, B = E + rho H")
+RADIOSITY_SKY = _spec("radiosity/sky", "float32", ("N",), "1",
+                      "sky view factor of each element: the share of its lines that leave the grid")
 
 ARRAYS = {
     s.name: s
@@ -182,7 +188,8 @@ ARRAYS = {
         VOXELS_EMISSION_WEIGHT, MATERIALS_REFLECTANCE, MATERIALS_EXITANCE, OCTREE_CHILDREN, DIRECTIONS_OFFSET,
         DIRECTIONS_SOLID_ANGLE, VISIBILITY_HITS, VISIBILITY_PAIRS, VISIBILITY_LINES, VISIBILITY_LINE_COUNTS,
         VISIBILITY_LINE_HEADS, VISIBILITY_BACK_WEIGHT, VISIBILITY_BURIED, ELEMENTS_ANCHOR, ELEMENTS_COUNT,
-        ELEMENTS_PROXY, ELEMENTS_TRACED, ELEMENTS_FRONT, ELEMENTS_SURFACE, ELEMENTS_AREA, RADIOSITY_B,
+        ELEMENTS_PROXY, ELEMENTS_TRACED, ELEMENTS_FRONT, ELEMENTS_SURFACE, ELEMENTS_AREA, VOXELS_OBJECT,
+        RADIOSITY_B, RADIOSITY_H, RADIOSITY_SKY,
     )
 }
 

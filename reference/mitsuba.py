@@ -285,6 +285,52 @@ def radiosity_at_points(
     }
 
 
+# Side of the white patch an irradiance sensor measures, and its lift off the
+# sensor's point (so that it never coincides with a surface there), in voxels.
+PATCH_SIDE = 1e-3
+PATCH_LIFT = 1e-4
+
+
+def irradiance_at_points(triangles, triangle_material, materials, points, normals, h, *, samples=4096, passes=8,
+                         seed=0, background=(0.0, 0.0, 0.0), batch=BATCH, verbose=False):
+    """Mitsuba's irradiance E (W/m^2) at points facing ``normals``, as an irradiance meter reads it.
+
+    A tiny square of reflectance 1 (side ``PATCH_SIDE h``, lifted
+    ``PATCH_LIFT h`` along its normal) is added at each point, and a
+    radiancemeter looks at it: its outgoing radiance is E / pi, with
+    Mitsuba's next-event estimation at the point, so ``E = pi L_o``.  The
+    patches are too small to shade or light anything else.
+
+    Returns a dict: ``e (n, 3)``, ``stderr (n, 3)``, ``bad_hits``, ``samples``, ``seconds``.
+    """
+    mi = load_mitsuba()
+    t0 = time.perf_counter()
+    points = np.asarray(points, np.float64).reshape(-1, 3)
+    n_hat = np.asarray(normals, np.float64).reshape(-1, 3)
+    n_hat = n_hat / np.linalg.norm(n_hat, axis=1, keepdims=True)
+    helper = np.where(np.abs(n_hat[:, :1]) < 0.9, np.array([[1.0, 0.0, 0.0]]), np.array([[0.0, 1.0, 0.0]]))
+    t = np.cross(helper, n_hat)
+    t /= np.linalg.norm(t, axis=1, keepdims=True)
+    u = np.cross(n_hat, t)
+    a = 0.5 * PATCH_SIDE * h
+    c = points + PATCH_LIFT * h * n_hat
+    corners = [c - a * t - a * u, c + a * t - a * u, c + a * t + a * u, c - a * t + a * u]
+    patches = np.concatenate([np.stack([corners[0], corners[1], corners[2]], 1),
+                              np.stack([corners[0], corners[2], corners[3]], 1)])
+    m = len(materials)
+    scene = MeshScene(np.concatenate([np.asarray(triangles, np.float64), patches]),
+                      np.concatenate([np.asarray(triangle_material), np.full(len(patches), m)]),
+                      list(materials) + [((1.0, 1.0, 1.0), (0.0, 0.0, 0.0))], background)
+    passes = max(1, int(passes))
+    spp = max(1, int(math.ceil(samples / passes)))
+    sensors = Sensors(c + SENSOR_OFFSET * h * n_hat, -n_hat, np.full(len(points), m), h)
+    per_pass, bad, t_render = _render_passes(mi, scene, sensors, spp=spp, passes=passes, seed=seed, batch=batch,
+                                             verbose=verbose)
+    stderr = per_pass.std(axis=0, ddof=1) / math.sqrt(passes) if passes > 1 else np.full(per_pass.shape[1:], np.nan)
+    return {"e": per_pass.mean(axis=0), "stderr": stderr, "bad_hits": int(bad), "samples": spp * passes,
+            "seconds": time.perf_counter() - t0}
+
+
 def _voxel_ids(n, subset, seed) -> np.ndarray:
     """Every voxel id (subset None), K ids drawn at random with ``seed`` (subset an int), or the ids given."""
     if subset is None:

@@ -36,6 +36,7 @@ def test_config_table_declares_every_field_the_parser_fills():
         "[visibility]": config.VisibilitySpec,
         "[propagation]": config.PropagationSpec,
         "[[cameras]]": config.CameraSpec,
+        "[[sensors]]": config.SensorSpec,
         "[cluster]": config.ClusterSpec,
     }
     assert {k.section for k in config.KEYS} == set(sections)

@@ -40,6 +40,18 @@ def test_free_standing_emitter_keeps_its_power(tilt, shift):
     assert power == pytest.approx(13.7 * 9.3, rel=1e-6)  # float32 normals
 
 
+@pytest.mark.parametrize("diagonal", [0, 1])
+def test_light_with_its_corners_on_pixel_centres_keeps_its_power(diagonal):
+    # a 6 x 4 light whose corners are pixel centres: a corner's pixel is a quarter of a pixel of
+    # light, whichever diagonal splits the quad (two triangles meet at two of the corners)
+    grid = grid_for_bounds([0, 0, 0], [20, 20, 20], 20)  # pixel centres at whole coordinates
+    quad = np.array([[3.0, 3.0, 5.0], [9.0, 3.0, 5.0], [9.0, 7.0, 5.0], [3.0, 7.0, 5.0]])
+    tris = np.array([quad[[0, 1, 2]], quad[[0, 2, 3]]] if diagonal == 0 else [quad[[0, 1, 3]], quad[[1, 2, 3]]])
+    power, weight, _ = voxel_power(tris, np.array([0.0, 0.0, 1.0]), grid)
+    assert power == pytest.approx(24.0, rel=1e-6)
+    assert np.allclose(sorted(weight[weight < 1])[:4], 0.25)  # the four corners
+
+
 @pytest.mark.parametrize("corner", [(5.2, 5.3, 5.1), (5.4, 5.05, 5.1)])
 def test_light_smaller_than_a_voxel_keeps_its_power(corner):
     # area 0.045 voxel^2, with (second case) or without a pixel centre inside

@@ -209,8 +209,9 @@ def _facing(first, count, normals, anchor, cell, o, d):
     ``workers.element_lines``); else the one that faces it most squarely.
     Anchors are in 1/ANCHOR_SCALE voxel from the centre of ``cell``.
     """
-    best = -1
-    best_t = 0.0
+    best = _front_facing(first, count, normals, anchor, cell, o, d)
+    if best >= 0:
+        return best
     square = first
     square_dot = np.inf
     for f in range(first, first + count[first]):
@@ -218,6 +219,17 @@ def _facing(first, count, normals, anchor, cell, o, d):
         if dn < square_dot:
             square_dot = dn
             square = f
+    return square
+
+
+@kernel(inline="always")
+def _front_facing(first, count, normals, anchor, cell, o, d):
+    # the first along the ray of the voxel's elements that face it with the
+    # ray's origin o in front of their plane; -1 if none does
+    best = -1
+    best_t = 0.0
+    for f in range(first, first + count[first]):
+        dn = d[0] * normals[f, 0] + d[1] * normals[f, 1] + d[2] * normals[f, 2]
         if dn >= 0.0:
             continue
         a0 = cell[0] + 0.5 + anchor[f, 0] / ANCHOR_SCALE
@@ -229,7 +241,7 @@ def _facing(first, count, normals, anchor, cell, o, d):
         if best < 0 or t < best_t:
             best = f
             best_t = t
-    return best if best >= 0 else square
+    return best
 
 
 @kernel
@@ -403,3 +415,273 @@ def render(octree, origin, h, radiance, normals, ray_origin, ray_dirs, backgroun
     anchor = np.zeros((n, 3), np.int32) if anchor is None else np.ascontiguousarray(anchor, np.int32)
     out = _render_kernel(octree, o, flat, Shading(rad, nrm, bg, float(TENT_RADIUS), NORMAL_POWER, count, anchor))
     return out.reshape(shape + (3,))
+
+
+# ----------------------------------------------------------------------------
+# sensor points
+
+# Most voxels a sensor's ray passes through before it finds an element that
+# faces it: a bound on the loop, far above any grid's diagonal.
+_MAX_STEPS = 1 << 16
+
+
+# How far outside its voxel's cube a ray may cross an element's plane and still
+# meet it, voxels: closes the cracks rounding would open between the cubes
+# of one surface.
+_CUBE_SLACK = 1e-6
+
+
+# What a sensor's ray sees when the first surface it crosses shows it its back:
+# the inside of a closed object (an open surface has an element on each side)
+BLOCKED = -2
+
+
+@kernel(inline="always")
+def _crossing(first, count, normals, anchor, cell, p, d):
+    # The first element plane, of the voxel's, that the ray from p crosses
+    # inside the cube: the element if it faces the ray (p in front of it),
+    # BLOCKED if the ray crosses it from behind, -1 if it crosses none.  A
+    # ray that passes a voxel beside its surface does not meet it, and a
+    # point on a plane (ahead = 0) neither meets it nor is behind it.
+    best = -1
+    best_t = 0.0
+    for f in range(first, first + count[first]):
+        dn = d[0] * normals[f, 0] + d[1] * normals[f, 1] + d[2] * normals[f, 2]
+        if dn == 0.0:
+            continue
+        a0 = cell[0] + 0.5 + anchor[f, 0] / ANCHOR_SCALE
+        a1 = cell[1] + 0.5 + anchor[f, 1] / ANCHOR_SCALE
+        a2 = cell[2] + 0.5 + anchor[f, 2] / ANCHOR_SCALE
+        ahead = (a0 - p[0]) * normals[f, 0] + (a1 - p[1]) * normals[f, 1] + (a2 - p[2]) * normals[f, 2]
+        t = ahead / dn
+        if not t > 0.0:
+            continue  # the plane is behind the ray's start, or p lies on it
+        inside = True
+        for a in range(3):
+            q = p[a] + t * d[a]
+            if q < cell[a] - _CUBE_SLACK or q > cell[a] + 1.0 + _CUBE_SLACK:
+                inside = False
+        if inside and (best == -1 or t < best_t):
+            best = f if dn < 0.0 else BLOCKED
+            best_t = t
+    return best
+
+
+@kernel(inline="always")
+def _seen_from(octree, p, d, shading, cell, o):
+    """The element a ray from ``p`` along ``d`` sees: the first whose plane it crosses inside the element's voxel,
+    if that element faces it; BLOCKED if it shows the ray its back; EMPTY if the ray leaves the grid.
+
+    Unlike a camera ray (:func:`_facing`), a sensor's ray starts among the
+    surfaces, often inside the voxel of the surface the sensor lies on, and
+    the light it gathers depends on where exactly it meets a surface: a
+    voxel none of whose elements' planes the ray crosses from the front
+    inside the cube is passed through.  So a point never sees the surface it
+    sits on from behind, and a surface is as wide as it is, not as its
+    voxels (a ray that grazes the side of a light's voxel misses the light).
+    A ray that meets a surface's back is inside a closed object (an open
+    surface has an element on each side): it sees black.
+    ``o (3,)`` is scratch for the walk's current origin.
+    """
+    children, depth, dims = octree
+    count = shading.count
+    normals = shading.normals
+    anchor = shading.anchor
+    for a in range(3):
+        o[a] = p[a]
+    for _ in range(_MAX_STEPS):
+        first, _t = _cast(octree, o, d, cell)
+        if first == EMPTY:
+            return EMPTY
+        f = _crossing(first, count, normals, anchor, cell, p, d)
+        if f != -1:
+            return f
+        # leave this voxel: the nearest of its faces ahead, a hair beyond
+        t_exit = np.inf
+        for a in range(3):
+            if d[a] > 0.0:
+                t_exit = min(t_exit, (cell[a] + 1.0 - o[a]) / d[a])
+            elif d[a] < 0.0:
+                t_exit = min(t_exit, (cell[a] - o[a]) / d[a])
+        step = max(t_exit, 0.0) + 1e-7
+        c0, c1, c2 = cell[0], cell[1], cell[2]
+        for a in range(3):
+            o[a] += step * d[a]
+        while (math.floor(o[0]) == c0 and math.floor(o[1]) == c1 and math.floor(o[2]) == c2):
+            for a in range(3):  # rounding left the origin in the voxel: push on
+                o[a] += 1e-6 * d[a]
+    return EMPTY
+
+
+# Sub-samples per side of an emitter element's square, at most, for a point
+# close to it: the element is taken as a point source only from afar.
+_MAX_SUBSAMPLES = 8
+
+
+@kernel(inline="always")
+def _direct(octree, p, n, shading, emitters, cell, o, d):
+    # E_direct at p facing n: every emitter element seen from p, its emitted
+    # exitance over its column (a square of that area about its anchor, in its
+    # plane), cos cos / (pi r^2), split into sub-squares when p is near
+    ids, emit, centre, normal, area, t_axis, u_axis = emitters
+    e0 = 0.0
+    e1 = 0.0
+    e2 = 0.0
+    for k in range(ids.shape[0]):
+        r0 = centre[k, 0] - p[0]
+        r1 = centre[k, 1] - p[1]
+        r2 = centre[k, 2] - p[2]
+        dist2 = r0 * r0 + r1 * r1 + r2 * r2
+        if dist2 == 0.0:
+            continue
+        dist = math.sqrt(dist2)
+        d[0] = r0 / dist
+        d[1] = r1 / dist
+        d[2] = r2 / dist
+        if d[0] * n[0] + d[1] * n[1] + d[2] * n[2] <= 0.0:
+            continue
+        if d[0] * normal[k, 0] + d[1] * normal[k, 1] + d[2] * normal[k, 2] >= 0.0:
+            continue  # p is behind the emitter
+        seen = _seen_from(octree, p, d, shading, cell, o)
+        if seen != ids[k]:
+            continue
+        side = math.sqrt(area[k])
+        m = min(_MAX_SUBSAMPLES, max(1, int(math.ceil(2.0 * side / dist))))
+        total = 0.0
+        for a in range(m):
+            for b in range(m):
+                fa = ((a + 0.5) / m - 0.5) * side
+                fb = ((b + 0.5) / m - 0.5) * side
+                q0 = centre[k, 0] + fa * t_axis[k, 0] + fb * u_axis[k, 0] - p[0]
+                q1 = centre[k, 1] + fa * t_axis[k, 1] + fb * u_axis[k, 1] - p[1]
+                q2 = centre[k, 2] + fa * t_axis[k, 2] + fb * u_axis[k, 2] - p[2]
+                r = q0 * q0 + q1 * q1 + q2 * q2
+                cp = (q0 * n[0] + q1 * n[1] + q2 * n[2]) / math.sqrt(r)
+                ce = -(q0 * normal[k, 0] + q1 * normal[k, 1] + q2 * normal[k, 2]) / math.sqrt(r)
+                if cp > 0.0 and ce > 0.0:
+                    total += cp * ce / (math.pi * r)
+        f = total * area[k] / (m * m)
+        e0 += f * emit[k, 0]
+        e1 += f * emit[k, 1]
+        e2 += f * emit[k, 2]
+    return e0, e1, e2
+
+
+@kernel(parallel=True)
+def _probe_kernel(octree, points, frames, local, shading, reflected, emitters):
+    # per point: the emitters' light directly (_direct), and the mean of the
+    # reflected part of B over cosine-distributed rays (E = pi * mean(L) =
+    # mean(B)); the background through the rays that leave the grid
+    n = points.shape[0]
+    k = local.shape[0]
+    out = np.zeros((n, 3))
+    background = shading.background
+    for i in prange(n):
+        cell = np.empty(3, np.int64)
+        o = np.empty(3)
+        d = np.empty(3)
+        a0 = 0.0
+        a1 = 0.0
+        a2 = 0.0
+        for j in range(k):
+            for a in range(3):
+                d[a] = local[j, 0] * frames[i, 0, a] + local[j, 1] * frames[i, 1, a] + local[j, 2] * frames[i, 2, a]
+            f = _seen_from(octree, points[i], d, shading, cell, o)
+            if f == BLOCKED:
+                continue
+            if f == EMPTY:
+                a0 += background[0]
+                a1 += background[1]
+                a2 += background[2]
+            else:
+                a0 += reflected[f, 0]
+                a1 += reflected[f, 1]
+                a2 += reflected[f, 2]
+        e0, e1, e2 = _direct(octree, points[i], frames[i, 2], shading, emitters, cell, o, d)
+        out[i, 0] = a0 / k + e0
+        out[i, 1] = a1 / k + e1
+        out[i, 2] = a2 / k + e2
+    return out
+
+
+def cosine_directions(k):
+    """``(k, 3)`` float64 unit directions about +z, cosine-distributed: a Fibonacci spiral on the disc, lifted.
+
+    Equal-area points on the unit disc (the golden-angle spiral) projected up
+    to the hemisphere (Malley's method) are spread as cos(theta) / pi: the
+    mean of the radiance over them, times pi, is the irradiance.
+    """
+    i = np.arange(k, dtype=np.float64)
+    r = np.sqrt((i + 0.5) / k)
+    phi = i * math.pi * (3.0 - math.sqrt(5.0))
+    x, y = r * np.cos(phi), r * np.sin(phi)
+    return np.stack([x, y, np.sqrt(np.maximum(0.0, 1.0 - x * x - y * y))], axis=1)
+
+
+def frames(normals):
+    """``(P, 3, 3)`` orthonormal frames (tangent, bitangent, normal) of unit ``normals (P, 3)``."""
+    n = np.asarray(normals, np.float64)
+    n = n / np.linalg.norm(n, axis=1, keepdims=True)
+    helper = np.where(np.abs(n[:, :1]) < 0.9, np.array([[1.0, 0.0, 0.0]]), np.array([[0.0, 1.0, 0.0]]))
+    t = np.cross(helper, n)
+    t /= np.linalg.norm(t, axis=1, keepdims=True)
+    return np.stack([t, np.cross(n, t), n], axis=1)
+
+
+def probe(octree, origin, h, points, normals, b, count, element_normals, anchor, background=(0, 0, 0), rays=4096,
+          emit=None, column=None, ijk=None):
+    """Irradiance ``(P, 3)`` W/m^2 at points: the emitters' light directly, the rest along cosine-distributed rays.
+
+    Parameters
+    ----------
+    octree : Octree (``workers.bundles``) of the job's elements
+    origin : (3,) world position of the grid corner; h : voxel edge (world units)
+    points : (P, 3) world; normals : (P, 3) the way each sensor faces (any length > 0)
+    b : (N, 3) the elements' radiosity, W/m^2
+    count, element_normals, anchor : the elements of each voxel (``pipeline.schema.ELEMENTS_COUNT``,
+        ``VOXELS_NORMAL``, ``ELEMENTS_ANCHOR``)
+    background : (3,) W/m^2, the exitance a ray that leaves the grid sees
+    rays : rays per point
+    emit : (N, 3) W/m^2 the elements' emitted exitance E (None: nothing emits), column : (N,) voxel^2 the
+        area each stands for (``workers.emission.voxel_area``), ijk : (N, 3) their voxels (needed with emit)
+
+    Light from an emitter element (its E over its column, a square about its
+    anchor) is summed directly, with one visibility ray to its anchor: a small
+    light found by few of the rays would make the estimate noisy.  The rest,
+    B - E, along ``rays`` rays spread as cos(theta) / pi (their mean is the
+    irradiance): each ray sees the first element whose plane it crosses inside
+    the element's voxel (:func:`_seen_from`), black if it shows its back (the
+    point is inside a closed object); a ray that leaves the grid takes the
+    background.
+    """
+    oct_, _, _, _ = _prepare(octree, origin, h, origin, np.ones((1, 3)))
+    pts = (np.asarray(points, np.float64).reshape(-1, 3) - np.asarray(origin, np.float64)) / float(h)
+    if not np.all(np.isfinite(pts)):
+        raise ValueError("sensor points must be finite")
+    n = len(b)
+    count = np.ascontiguousarray(count, np.int32) if count is not None else np.ones(n, np.int32)
+    anchor = np.ascontiguousarray(anchor, np.int32) if anchor is not None else np.zeros((n, 3), np.int32)
+    nrm = np.ascontiguousarray(element_normals, np.float32)
+    shading = Shading(np.ascontiguousarray(b, np.float32), nrm, np.asarray(background, np.float64).reshape(3),
+                      float(TENT_RADIUS), NORMAL_POWER, count, anchor)
+    if len(pts) == 0:
+        return np.zeros((0, 3))
+    emit = np.zeros((n, 3)) if emit is None else np.asarray(emit, np.float64)
+    reflected = np.ascontiguousarray(np.maximum(np.asarray(b, np.float64) - emit, 0.0))
+    return _probe_kernel(oct_, np.ascontiguousarray(pts), np.ascontiguousarray(frames(normals)),
+                         np.ascontiguousarray(cosine_directions(int(rays))), shading, reflected,
+                         _emitters(emit, column, nrm, anchor, ijk))
+
+
+def _emitters(emit, column, normals, anchor, ijk):
+    """The emitting elements as the direct sum reads them: ids, E (K, 3), centres (grid coordinates), normals,
+    column areas (voxel^2) and two axes of each one's plane."""
+    ids = np.flatnonzero(emit.max(axis=1) > 0).astype(np.int64)
+    column = np.ones(len(emit)) if column is None else np.asarray(column, np.float64)
+    centre = (np.asarray(ijk, np.float64)[ids] + 0.5 + anchor[ids] / ANCHOR_SCALE if len(ids)
+              else np.zeros((0, 3)))
+    normal = np.asarray(normals, np.float64)[ids]
+    normal = normal / np.linalg.norm(normal, axis=1, keepdims=True) if len(ids) else normal.reshape(0, 3)
+    fr = frames(normal) if len(ids) else np.zeros((0, 3, 3))
+    return (ids, np.ascontiguousarray(emit[ids]), np.ascontiguousarray(centre), np.ascontiguousarray(normal),
+            np.ascontiguousarray(column[ids]), np.ascontiguousarray(fr[:, 0]), np.ascontiguousarray(fr[:, 1]))

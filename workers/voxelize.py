@@ -75,17 +75,25 @@ def _boundary_share(l0, l1, l2, x, y, area2, shared):
     # along a shared edge the neighbour's own sample of the same centre may
     # fall in another voxel of a curved, two-voxel-thick layer, and each must
     # count fully there.
+    #
+    # At a vertex of the outline the pixel is the polygon's angle there: each
+    # triangle meeting at it gives its own angle's share, whether or not its
+    # other edge there is shared, so that they add up to the polygon's angle
+    # (a quad's corner is a quarter of a pixel, whichever way it is split).
     tol = 4.0 * _EPS * np.sqrt((x[1] - x[0]) ** 2 + (y[1] - y[0]) ** 2 + (x[2] - x[0]) ** 2 + (y[2] - y[0]) ** 2) / abs(area2)
-    z0 = abs(l0) <= tol and not shared[1]
-    z1 = abs(l1) <= tol and not shared[2]
-    z2 = abs(l2) <= tol and not shared[0]
+    g0 = abs(l0) <= tol
+    g1 = abs(l1) <= tol
+    g2 = abs(l2) <= tol
+    z0 = g0 and not shared[1]
+    z1 = g1 and not shared[2]
+    z2 = g2 and not shared[0]
     zeros = int(z0) + int(z1) + int(z2)
     if zeros == 0:
         return 1.0
-    if zeros == 1:
+    if zeros == 1 and int(g0) + int(g1) + int(g2) < 2:
         return 0.5
-    # at a vertex between two outline edges: the one whose coordinate is not zero
-    v = 0 if not z0 else (1 if not z1 else 2)
+    # at a vertex with an outline edge: the one whose coordinate is not zero
+    v = 0 if not g0 else (1 if not g1 else 2)
     a = (v + 1) % 3
     b = (v + 2) % 3
     ax = x[a] - x[v]

@@ -14,8 +14,10 @@ kernels.
 """
 
 from pipeline.stages.propagation import Radiosity, propagation_stage
+from pipeline.stages.outputs import outputs_stage
 from pipeline.stages.render import render_stage
 from pipeline.stages.visibility import Visibility, visibility_stage
 from pipeline.stages.voxelize import Voxels, voxelize_stage
 
-__all__ = ["Radiosity", "Visibility", "Voxels", "propagation_stage", "render_stage", "visibility_stage", "voxelize_stage"]
+__all__ = ["Radiosity", "Visibility", "Voxels", "outputs_stage", "propagation_stage", "render_stage", "visibility_stage",
+           "voxelize_stage"]

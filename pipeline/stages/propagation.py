@@ -41,12 +41,20 @@ PROPAGATION_VERSION = 1
 
 @dataclass(frozen=True)
 class Radiosity:
-    """The propagation's result: b (N, 3) float64 W/m^2, sweeps done, their history, the sweep resumed from."""
+    """The propagation's result.
+
+    b : (N, 3) float64 W/m^2 radiosity, h : (N, 3) float64 W/m^2 irradiance
+    (:func:`irradiance`), sky : (N,) float64 the sky view factor (the share
+    of each element's lines that leave the grid), iterations, history, the
+    sweep resumed from.
+    """
 
     b: np.ndarray
     iterations: int
     history: list
     resumed_from: int
+    h: np.ndarray = None
+    sky: np.ndarray = None
 
 
 @dataclass(frozen=True)
@@ -93,7 +101,7 @@ def propagation_stage(config: JobConfig, job: JobDir, vox: Voxels, vis: Visibili
     wdir = direction_weights(vis.offsets, solid)
     # contraction factor of one sweep: the bound on the remaining error uses it
     q = float(np.max(rho.max(axis=1) * (1.0 if p.normalize_weights else sums))) if n else 0.0
-    shot, emit_kept, emit_sweep = _shoot(vox, vis, wdir, scale, emit, rho, verbose)
+    shot, emit_kept, emit_sweep, received = _shoot(vox, vis, wdir, scale, emit, rho, verbose)
     emit_shot = emit - emit_kept  # the shot voxels' E, added back at the end
 
     key = propagation_key(vox, vis, config, shot)
@@ -113,8 +121,17 @@ def propagation_stage(config: JobConfig, job: JobDir, vox: Voxels, vis: Visibili
     job.set_status(stage="propagate")
     loop = Loop(job, key, q, emit_kept, p.tolerance, p.max_iterations)
     b, it, converged = iterate(sweep, accelerator(p.anderson, p.extrapolate), loop, state, it0, history, verbose)
+    del sweep
+    t0 = time.perf_counter()
+    gather = gather_sweep(job, vox, vis, inputs)
+    h, sky = irradiance(gather, b, emit, emit_shot, rho, received, inputs.background)
+    del gather
     b = b + emit_shot
-    arr = write_array(job.open_store(), schema.RADIOSITY_B, b.astype(np.float32))
+    store = job.open_store()
+    write_array(store, schema.RADIOSITY_H, h.astype(np.float32))
+    write_array(store, schema.RADIOSITY_SKY, sky.astype(np.float32))
+    say(f"propagate    irradiance and sky view factor of every element, {time.perf_counter() - t0:.1f}s", verbose)
+    arr = write_array(store, schema.RADIOSITY_B, b.astype(np.float32))
     arr.attrs.update(
         {"iterations": it, "method": p.method, "converged": converged, "residuals": [h["change"] for h in history],
          "key": key}
@@ -122,7 +139,66 @@ def propagation_stage(config: JobConfig, job: JobDir, vox: Voxels, vis: Visibili
     if not converged:
         say(f"propagate    stopped at max_iterations={p.max_iterations} with error bound {history[-1]['bound']:.3e}",
             verbose)
-    return Radiosity(b, it, history, it0)
+    return Radiosity(b, it, history, it0, h, sky)
+
+
+# the reflectance of the gathering sweeps: small enough that B = rho s a / (1 - rho s own) is rho s a to 1e-6
+GATHER_RHO = 2.0**-20
+
+
+def gather_inputs(vox: Voxels, vis: Visibility, config: JobConfig) -> SweepInputs:
+    """The sweeps' terms that :func:`gather_sweep` uses (the weights, the buried states), for a solved job."""
+    p = config.propagation
+    solid = direction_solid_angles(vis.offsets, vis.solid_angle, p.direction_weights)
+    scale, _ = weight_scales(vox.nq, vis.offsets, solid, p.normalize_weights)
+    zero = np.zeros((vox.n, 3))
+    return SweepInputs(vox.nq, vox.ijk, vis.offsets, direction_weights(vis.offsets, solid), scale, zero, zero,
+                       np.zeros(3), vis.buried, vox.crease)
+
+
+def gather_sweep(job, vox, vis, inputs: SweepInputs):
+    """``gather(x) -> (N, 3)``: per element ``s sum_j w_j x(I(., v_j))`` over its lines, misses seeing 1.
+
+    The sweep of the store with E = 0 and a reflectance so small that the
+    lines the buried rule (``workers.buried``) lets an element see itself
+    weigh nothing: what each element's lines that keep their hits gather,
+    plus the share of its lines that leave the grid (a background of 1 in
+    every channel).  One Jacobi sweep per call, streaming the store.
+    """
+    t = inputs._replace(emit=np.zeros_like(inputs.emit), rho=np.full_like(inputs.rho, GATHER_RHO),
+                        background=np.ones(3))
+    sweep, _ = method_for(vis.method).sweep(job, vox, vis, t, "jacobi")
+    return lambda x: sweep(np.ascontiguousarray(x, np.float64)) / GATHER_RHO
+
+
+def irradiance(gather, g, emit, emit_shot, rho, received, background):
+    """The irradiance H ``(N, 3)`` W/m^2 of every element, and its sky view factor ``(N,)``.
+
+    ``g`` (N, 3) is the sweeps' answer (B less the shot emitters' E),
+    ``emit`` (N, 3) every element's E, ``emit_shot`` that of the shot ones,
+    ``rho`` (N, 3) the propagation's reflectance, ``received`` (N, 3) the
+    shot irradiance, ``background`` (3,).
+
+    Where rho > 0, ``H = (B - E) / rho``: the solved B's own irradiance.
+    Elsewhere (black, or an element no one sees) H is gathered from the
+    store: what its lines meet (``g``), the background through the lines that
+    leave the grid, the shot light, and its own B through the lines the
+    buried rule turns back to it.  The sky view factor is the share of an
+    element's lines that leave the grid, by the same rules.
+    """
+    n = len(g)
+    if n == 0:
+        return np.zeros((0, 3)), np.zeros(0)
+    sky = gather(np.zeros((n, 3)))[:, 0]
+    b = g + emit_shot
+    h = np.where(rho > 0, (b - emit) / np.where(rho > 0, rho, 1.0), 0.0)
+    black = ~(rho > 0)
+    if black.any():
+        seen = gather(np.ones((n, 3)))[:, 0]  # 1 less the weight of the lines turned back to the element
+        direct = gather(g) - sky[:, None] + sky[:, None] * np.asarray(background, np.float64)[None, :]
+        explicit = direct + received + (1.0 - seen)[:, None] * b
+        h = np.where(black, explicit, h)
+    return np.maximum(h, 0.0), sky
 
 
 def iterate(sweep, accel, loop: Loop, state, it0=0, history=None, verbose=False):
@@ -174,8 +250,8 @@ def _shoot(vox, vis, wdir, scale, emit, rho, verbose):
     a few voxels, shoot their emitted light along the walk's lines before the
     sweeps; the sweeps iterate on G = B - E(shot), gathering only the
     reflected part of those voxels' B.  Returns ``shot (N,) bool``, the E
-    the sweeps keep ``(N, 3)`` and the E they carry (kept E plus rho times
-    the shot irradiance).
+    the sweeps keep ``(N, 3)``, the E they carry (kept E plus rho times
+    the shot irradiance) and the shot irradiance ``(N, 3)``.
     """
     n = vox.n
     t0 = time.perf_counter()
@@ -185,7 +261,7 @@ def _shoot(vox, vis, wdir, scale, emit, rho, verbose):
         sides = open_sides(vox.ijk, vox.nq, vox.children, vox.depth, emitting & (vox.crease == 0))
         shot = shooters(sides, emitting, vox.material, len(vox.material_names), vis.buried)
     if not shot.any():
-        return shot, emit, emit
+        return shot, emit, emit, np.zeros_like(emit)
     emit_kept = np.where(shot[:, None], 0.0, emit)
     # the walk's surface elements shoot along their own lines
     elements = (ElementSet(vox.ijk, vox.nq, vox.anchor, vox.count, vox.proxy, vox.traced, vox.surface)
@@ -197,4 +273,4 @@ def _shoot(vox, vis, wdir, scale, emit, rho, verbose):
         f"{SMALL_EMITTER_VOXELS} voxels) shot their light along {lines} lines, "
         f"{'none' if share is None else f'{100.0 * share:.1f}%'} of it delivered to a surface, "
         f"{time.perf_counter() - t0:.1f}s", verbose)
-    return shot, emit_kept, emit_kept + rho * received
+    return shot, emit_kept, emit_kept + rho * received, received

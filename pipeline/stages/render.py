@@ -1,4 +1,6 @@
-"""Stage 4, render: ray-cast every camera into the voxel octree; linear EXR and a tone-mapped PNG."""
+"""Stage 5, render: ray-cast every camera into the voxel octree; linear EXR, a tone-mapped PNG, and a
+false-colour map of the illuminance on the surfaces seen (``images/NAME_lux.png``, its scale in
+``images/false_colour.json``)."""
 
 from __future__ import annotations
 
@@ -15,9 +17,15 @@ from workers import jit
 from workers.bundles import Octree
 
 
-def render_stage(config: JobConfig, job: JobDir, vox: Voxels, b: np.ndarray, verbose=True):
-    """Render every camera of the config from ``b (N, 3)`` W/m^2; returns ``[(exr path, png path)]``."""
-    from pipeline.images import path_inside, tonemap, write_exr, write_png
+FALSE_COLOUR_JSON = "false_colour.json"
+
+
+def render_stage(config: JobConfig, job: JobDir, vox: Voxels, b: np.ndarray, verbose=True, h=None):
+    """Render every camera of the config from ``b (N, 3)`` W/m^2 (and, given the irradiance ``h (N, 3)``,
+    its illuminance in false colour); returns ``[(exr path, png path)]``."""
+    from pipeline.images import false_colour, nice_top, path_inside, tonemap, write_exr, write_png
+    from pipeline.stores import atomic_write_json
+    from workers.results import illuminance
     from workers.render import camera_rays, render
 
     jit.set_threads(os.cpu_count())
@@ -27,6 +35,8 @@ def render_stage(config: JobConfig, job: JobDir, vox: Voxels, b: np.ndarray, ver
     outputs = [(path_inside(job.root, job.images.name, f"{cam.name}.exr"),
                 path_inside(job.root, job.images.name, f"{cam.name}.png")) for cam in config.cameras]
     paths = []
+    scales = {}
+    lux = None if h is None else np.repeat(illuminance(h)[:, None], 3, axis=1).astype(np.float32)
     for cam, (exr, png) in zip(config.cameras, outputs):
         t0 = time.perf_counter()
         origin, dirs = camera_rays(cam.position, cam.look_at, cam.up, cam.fov, cam.width, cam.height)
@@ -35,7 +45,18 @@ def render_stage(config: JobConfig, job: JobDir, vox: Voxels, b: np.ndarray, ver
             radiance, vox.normal, origin, dirs, background, vox.count, vox.anchor,
         )
         write_exr(exr, img)
-        write_png(png, tonemap(img))
+        write_png(png, tonemap(img, cam.exposure))
         paths.append((exr, png))
+        if lux is not None:
+            # the illuminance of the surface each pixel sees, filtered as the image is; the sky shows black
+            seen = render(Octree(vox.children, vox.depth, np.array(vox.grid.dims, np.int64)),
+                          np.array(vox.grid.origin), vox.grid.h, lux, vox.normal, origin, dirs,
+                          np.full(3, np.nan), vox.count, vox.anchor)[..., 0]
+            top = nice_top(seen)
+            lux_png = path_inside(job.root, job.images.name, f"{cam.name}_lux.png")
+            write_png(lux_png, false_colour(seen, top))
+            scales[cam.name] = {"png": lux_png.name, "top": top, "unit": "lux"}
         say(f"render       {cam.name}: {cam.width}x{cam.height} in {time.perf_counter() - t0:.2f}s -> {png}", verbose)
+    if lux is not None and config.cameras:
+        atomic_write_json(job.images / FALSE_COLOUR_JSON, scales)
     return paths

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import warnings
 from dataclasses import dataclass
 
@@ -27,6 +28,7 @@ from workers.emission import (
 )
 from workers.grid import Grid, grid_for_bounds
 from workers.lines import NORMAL_SCALE, quantize_normals
+from workers.objects import surface_objects, voxel_objects
 from workers.octree import build_octree, depth_for, morton_order
 from workers.voxelize import reorder_voxels, voxelize
 
@@ -52,6 +54,9 @@ class Voxels:
     surface : (N,) int32, the connected surface it belongs to (``pipeline.scene.Scene``),
     area : (N,) float64, its piece's area in its voxel, voxel^2 (0 without elements).
     elements : bool, ``[voxelization] elements``: the rows are surface elements (else one a voxel).
+    object : (N,) int32, its ``[[objects]]`` entry (``workers.objects``); object_names : their names.
+    mesh_area : (O, M) float64, world^2 of mesh of each object and material.
+    bounds : ((3,), (3,)) world, the scene's bounding box.
     """
 
     ijk: np.ndarray
@@ -74,6 +79,10 @@ class Voxels:
     surface: np.ndarray = None
     area: np.ndarray = None
     elements: bool = False
+    object: np.ndarray = None
+    object_names: tuple = ()
+    mesh_area: np.ndarray = None
+    bounds: tuple = None
 
     @property
     def n(self):
@@ -100,16 +109,23 @@ def voxelize_stage(config: JobConfig, job: JobDir, verbose=True, scene=None) -> 
     tri_grid = grid.to_grid(scene.triangles)
     # emitters win voxels they share with a coplanar surface (the Cornell light in its ceiling)
     priority = (exitance.max(axis=1) > 0).astype(np.int32)
+    n_obj, n_mat = len(scene.object_names), len(names)
+    pair_area = np.bincount(scene.triangle_object * n_mat + scene.triangle_material,
+                            weights=triangle_areas(scene.triangles), minlength=n_obj * n_mat).reshape(n_obj, n_mat)
     if config.voxelization.elements:
         vox = _elements(scene, grid, depth, tri_grid, priority, names, reflectance, exitance)
+        vox = dataclasses.replace(vox, mesh_area=pair_area, bounds=(bmin, bmax))
         _write(job, vox)
         say(f"voxelize     {len(scene.triangles)} triangles -> {vox.n} surface elements in {int(vox.voxels)} voxels, "
             f"grid {grid.dims[0]}x{grid.dims[1]}x{grid.dims[2]}, voxel {grid.h:.4g} world units, octree "
             f"{len(vox.children)} nodes", verbose)
         return vox
-    ijk, normal, material, centred, spread, covered, share = voxelize(
+    ijk, normal, material, centred, spread, covered, share, samples = voxelize(
         tri_grid, scene.corner_normals, scene.triangle_material, priority, np.array(grid.dims), with_centred=True,
+        with_samples=True,
     )
+    obj = voxel_objects(samples, scene.triangle_object, scene.triangle_material, material)
+    del samples
     # a crease voxel (box edge or corner) averages faces more than 18 degrees apart
     crease = crease_flags(spread)
     _warn_thin_surfaces(config, thin_counts(spread, material, len(names)), names)
@@ -125,7 +141,8 @@ def voxelize_stage(config: JobConfig, job: JobDir, verbose=True, scene=None) -> 
     vox = Voxels(ijk, normal, quantize_normals(normal), crease, material, build_octree(ijk, depth), depth, grid,
                  tuple(names), reflectance, exitance, weight, np.zeros((n, 3), np.int32), np.ones(n, np.int32),
                  np.arange(n, dtype=np.int32), np.ones(n, np.int8), np.ones(n, np.int8), np.zeros(n, np.int32),
-                 np.zeros(n))
+                 np.zeros(n), object=obj[order], object_names=scene.object_names, mesh_area=pair_area,
+                 bounds=(bmin, bmax))
     _write(job, vox)
     say(
         f"voxelize     {len(scene.triangles)} triangles -> {vox.n} surface voxels, grid {grid.dims[0]}x{grid.dims[1]}x"
@@ -156,7 +173,9 @@ def _elements(scene, grid, depth, tri_grid, priority, names, reflectance, exitan
                   (el.parts > 1).astype(np.int8), el.material, children, depth, grid, tuple(names), reflectance,
                   exitance, weight, el.anchor, count, el.proxy,
                   ((el.proxy == np.arange(len(el.proxy))) & ~el.hidden).astype(np.int8), el.front.astype(np.int8),
-                  el.object, el.area, True)
+                  el.object, el.area, True,
+                  surface_objects(scene.triangle_surface, scene.triangle_object, len(scene.surface_closed))[el.object],
+                  scene.object_names)
 
 
 def _write(job, vox):
@@ -170,6 +189,8 @@ def _write(job, vox):
             "normal_scale": NORMAL_SCALE,
             "elements": bool(vox.elements),
             "material_names": list(vox.material_names),
+            "object_names": list(vox.object_names),
+            "scene_bounds": [[float(c) for c in b] for b in vox.bounds],
         }
     )
     write_array(group, schema.VOXELS_IJK, vox.ijk)
@@ -189,6 +210,7 @@ def _write(job, vox):
     write_array(group, schema.ELEMENTS_FRONT, vox.front)
     write_array(group, schema.ELEMENTS_SURFACE, vox.surface)
     write_array(group, schema.ELEMENTS_AREA, vox.area)
+    write_array(group, schema.VOXELS_OBJECT, vox.object)
 
 
 def _warn_thin_surfaces(config, counts, names):

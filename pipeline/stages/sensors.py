@@ -1,0 +1,187 @@
+"""Sensor points: irradiance and illuminance where the user asks, gathered from the solved elements.
+
+A sensor set (``[[sensors]]``, or ``radiosity probe JOBDIR POINTS`` after the
+fact) is a grid on a plane or a file of points in Radiance's ``x y z dx dy
+dz`` format.  Each point sums the emitters' light directly and gathers the
+rest along many cosine-distributed rays of its own (``workers.render.probe``):
+not from the nearest voxel, and never from behind the surface it lies on.  Per set it writes
+
+``JOBDIR/sensors/NAME.csv`` and ``.npz``
+    per point: position, direction, RGB irradiance (W/m^2), illuminance (lux);
+``JOBDIR/sensors.csv``
+    per set: points, mean / min / max illuminance, uniformity (min / mean).
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import os
+import time
+from pathlib import Path
+
+import numpy as np
+
+from pipeline.config import ConfigError, SensorSpec
+from pipeline.progress import say
+from pipeline.stores import JobDir, atomic_write_bytes
+from workers import jit
+from workers.bundles import Octree
+from workers.emission import voxel_area
+from workers.render import probe
+from workers.results import illuminance
+
+SENSORS_DIR = "sensors"
+SUMMARY_CSV = "sensors.csv"
+_AXES = {"x": 0, "y": 1, "z": 2}
+
+
+def grid_points(spec: SensorSpec, bounds):
+    """``(points (P, 3), normals (P, 3))`` of a grid set over the scene's ``bounds`` ((3,), (3,)) world.
+
+    The plane ``axis = height`` is cut into cells of about ``spacing``
+    inside the bounds less ``margin``; a sensor sits at each cell's centre
+    (as a lighting calculation grid does), facing ``+axis`` (``-axis``
+    for ``"-x"``...).
+    """
+    axis = _AXES[spec.axis[-1]]
+    sign = -1.0 if spec.axis.startswith("-") else 1.0
+    lo, hi = (np.asarray(b, np.float64) for b in bounds)
+    u, w = [a for a in range(3) if a != axis]
+    coords = []
+    for a in (u, w):
+        start, stop = lo[a] + spec.margin, hi[a] - spec.margin
+        if not stop > start:
+            raise ConfigError(f"[[sensors]] {spec.name!r}: margin {spec.margin:g} leaves nothing of the scene's "
+                              f"extent {hi[a] - lo[a]:g} along {'xyz'[a]}")
+        n = max(1, int(round((stop - start) / spec.spacing)))
+        coords.append(start + (np.arange(n) + 0.5) * (stop - start) / n)
+    cu, cw = np.meshgrid(*coords, indexing="ij")
+    points = np.zeros((cu.size, 3))
+    points[:, axis] = spec.height
+    points[:, u] = cu.ravel()
+    points[:, w] = cw.ravel()
+    normals = np.zeros_like(points)
+    normals[:, axis] = sign
+    return points, normals
+
+
+def read_points(path: Path):
+    """``(points (P, 3), directions (P, 3))`` of a Radiance points file: ``x y z dx dy dz`` per line.
+
+    Blank lines and ``#`` comments are skipped.  Raises ConfigError naming
+    the file and line of a line that is not six finite numbers, or a zero
+    direction.
+    """
+    rows = []
+    try:
+        text = Path(path).read_text()
+    except OSError as err:
+        raise ConfigError(f"{path}: cannot read the sensor points: {err.strerror or err}") from None
+    for n, line in enumerate(text.splitlines(), 1):
+        line = line.split("#", 1)[0].strip()
+        if not line:
+            continue
+        try:
+            values = [float(v) for v in line.split()]
+        except ValueError:
+            values = []
+        if len(values) != 6 or not all(np.isfinite(values)):
+            raise ConfigError(f"{path}: line {n}: a sensor is six numbers x y z dx dy dz, got {line!r}")
+        if not any(values[3:]):
+            raise ConfigError(f"{path}: line {n}: the direction dx dy dz is zero")
+        rows.append(values)
+    if not rows:
+        raise ConfigError(f"{path}: holds no sensor points")
+    a = np.array(rows)
+    return a[:, :3], a[:, 3:] / np.linalg.norm(a[:, 3:], axis=1, keepdims=True)
+
+
+def sensor_points(spec: SensorSpec, bounds):
+    """The points and directions of a set, from its file or as a grid."""
+    return read_points(spec.points) if spec.points is not None else grid_points(spec, bounds)
+
+
+def measure(vox, b, emit, background, points, normals, rays):
+    """Irradiance ``(P, 3)`` W/m^2 at the points (``workers.render.probe``), with every core.
+
+    ``vox``: what locates the elements (children, depth, grid, ijk, count, normal, anchor), ``b``, ``emit``
+    (N, 3) W/m^2 their radiosity and emitted exitance.
+    """
+    jit.set_threads(os.cpu_count())
+    octree = Octree(vox.children, vox.depth, np.array(vox.grid.dims, np.int64))
+    return probe(octree, np.array(vox.grid.origin), vox.grid.h, points, normals, b, vox.count, vox.normal, vox.anchor,
+                 background, rays, emit=emit, column=voxel_area(vox.normal), ijk=vox.ijk)
+
+
+def summary(irradiance):
+    """``dict`` of a set's figures: points, lux mean / min / max, uniformity (min / mean), mean RGB irradiance."""
+    lux = illuminance(irradiance)
+    mean = float(lux.mean()) if len(lux) else float("nan")
+    return {"points": int(len(lux)), "lux_mean": mean, "lux_min": float(lux.min()), "lux_max": float(lux.max()),
+            "uniformity": float(lux.min()) / mean if mean > 0 else float("nan"),
+            "irradiance_mean": [float(x) for x in irradiance.mean(axis=0)]}
+
+
+def write_set(job: JobDir, name, points, normals, irradiance):
+    """``sensors/NAME.csv`` and ``.npz``; returns the set's :func:`summary`."""
+    lux = illuminance(irradiance)
+    out = io.StringIO()
+    w = csv.writer(out, lineterminator="\n")
+    w.writerow(["x", "y", "z", "dx", "dy", "dz", "E_r", "E_g", "E_b", "lux"])
+    for p, d, e, v in zip(points, normals, irradiance, lux):
+        w.writerow([*(f"{c:.9g}" for c in p), *(f"{c:.6g}" for c in d), *(f"{c:.6g}" for c in e), f"{v:.6g}"])
+    folder = job.root / SENSORS_DIR
+    folder.mkdir(exist_ok=True)
+    atomic_write_bytes(folder / f"{name}.csv", out.getvalue().encode())
+    buf = io.BytesIO()
+    np.savez(buf, points=points, normals=normals, irradiance=irradiance, lux=lux)
+    atomic_write_bytes(folder / f"{name}.npz", buf.getvalue())
+    return summary(irradiance)
+
+
+def write_summary(job: JobDir, figures: dict):
+    """``sensors.csv``: one row per set, those of earlier runs kept unless measured again."""
+    path = job.root / SUMMARY_CSV
+    rows = {}
+    if path.is_file():
+        for row in csv.DictReader(io.StringIO(path.read_text())):
+            rows[row["name"]] = row
+    for name, f in figures.items():
+        rows[name] = {"name": name, "points": f["points"], "lux_mean": f"{f['lux_mean']:.6g}",
+                      "lux_min": f"{f['lux_min']:.6g}", "lux_max": f"{f['lux_max']:.6g}",
+                      "uniformity": f"{f['uniformity']:.4g}",
+                      **{f"E_{c}": f"{v:.6g}" for c, v in zip("rgb", f["irradiance_mean"])}}
+    out = io.StringIO()
+    w = csv.DictWriter(out, ["name", "points", "lux_mean", "lux_min", "lux_max", "uniformity", "E_r", "E_g", "E_b"],
+                       lineterminator="\n")
+    w.writeheader()
+    for row in rows.values():
+        w.writerow(row)
+    atomic_write_bytes(path, out.getvalue().encode())
+
+
+def emitted(vox):
+    """``(N, 3)`` W/m^2 the elements' emitted exitance, E times the element's emission weight, as stored
+    (float32): a probe after the fact reads the very numbers the job's sensors did."""
+    exitance = vox.exitance.astype(np.float32).astype(np.float64)
+    return exitance[vox.material] * vox.emission_weight.astype(np.float32).astype(np.float64)[:, None]
+
+
+def sensors_stage(config, job: JobDir, vox, b, verbose=True, extra=(), only_extra=False):
+    """Measure every ``[[sensors]]`` set of the config (unless ``only_extra``) and the ``extra`` sets
+    ``[SensorSpec]``; returns their figures by name.  ``vox``: as :func:`measure`, with exitance, material
+    and emission_weight."""
+    figures = {}
+    for spec in (() if only_extra else tuple(config.sensors)) + tuple(extra):
+        t0 = time.perf_counter()
+        points, normals = sensor_points(spec, vox.bounds)
+        # B as stored (float32), for the same reason
+        e = measure(vox, b.astype(np.float32), emitted(vox), config.scene.background, points, normals, spec.rays)
+        f = figures[spec.name] = write_set(job, spec.name, points, normals, e)
+        say(f"sensors      {spec.name}: {f['points']} points x {spec.rays} rays, illuminance mean {f['lux_mean']:.4g} "
+            f"lux, min {f['lux_min']:.4g}, max {f['lux_max']:.4g}, uniformity {f['uniformity']:.3f}, "
+            f"{time.perf_counter() - t0:.1f}s -> {SENSORS_DIR}/{spec.name}.csv", verbose)
+    if figures:
+        write_summary(job, figures)
+    return figures
