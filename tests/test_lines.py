@@ -37,7 +37,8 @@ def test_octree_equals_dense_array(seed):
     dims = ids.shape
     depth = depth_for(dims)
     children = build_octree(ijk, depth)
-    cells = np.argwhere(np.ones(dims, bool)).astype(np.int32)
+    # C-contiguous int64 points, as workers.silhouette passes them: the kernel compiles once
+    cells = np.ascontiguousarray(np.argwhere(np.ones(dims, bool)), np.int64)
     got = occupancy_ids(children, depth, cells)
     assert np.array_equal(got, ids[tuple(cells.T)])
     # complement leaves really are empty cubes, and some are large (empty space is skipped)

@@ -265,6 +265,11 @@ def test_chunk_gather_equals_the_row_sweep():
     vox = VoxelSet(ijk, nq, crease)
     terms = SweepTerms(scale, emit, rho, background, buried)
     jacobi_rows(rows, 0, vox, DirectionWeights(offsets, wdir), terms, b, want)
+    # voxel_major and gather_chunk get the int16 normals the parallel stage
+    # passes them (pipeline.stages.parallel, .sweeps): the types the pipeline
+    # runs, compiled once for the suite
+    nq16 = nq.astype(np.int16)
+    vox16 = VoxelSet(ijk, nq16, crease)
     backs = []
     for chunk in (37, 1 << 20):
         # two shards of pairs, as the stage stores them, each gathered chunk by chunk
@@ -272,14 +277,14 @@ def test_chunk_gather_equals_the_row_sweep():
         own = np.zeros((2, n))
         half = len(pairs) // 2
         for t, (p0, p1) in enumerate(((0, half), (half, len(pairs)))):
-            stored, heads, shard_back = voxel_major(entries[p0:p1], nq, DirectionPairs(offsets, pairs), p0, p1, chunk,
-                                                    2, solid)
+            stored, heads, shard_back = voxel_major(entries[p0:p1], nq16, DirectionPairs(offsets, pairs), p0, p1,
+                                                    chunk, 2, solid)
             backs.append(shard_back)
             weights = pair_weights(pairs, p0, p1, offsets, wdir)
             for k in range(len(heads)):
                 part = stored[k * chunk : (k + 1) * chunk]
                 scratch = RowScratch(np.empty(len(weights.v)), np.empty(len(weights.v), np.int64))
-                gather_chunk(Chunk(part, len(part), heads[k, 0], heads[k, 1]), weights, vox, b, background, buried,
+                gather_chunk(Chunk(part, len(part), heads[k, 0], heads[k, 1]), weights, vox16, b, background, buried,
                              Gathered(acc[t], own[t]), scratch)
         got_b = np.empty_like(b)
         finish_jacobi(acc, own, emit, rho, scale, got_b)
@@ -302,8 +307,9 @@ def test_voxel_major_is_each_voxels_row_in_pair_order():
     pairs, counts, entries, got = trace_all(ijk, nq, crease, ids.shape, offsets)
     total = counts.sum()
     chunk = 53
-    stored, heads, back = voxel_major(entries, nq, DirectionPairs(offsets, pairs), 0, len(pairs), chunk, 3, solid)
-    one = voxel_major(entries, nq, DirectionPairs(offsets, pairs), 0, len(pairs), chunk, 1, solid)
+    nq16 = nq.astype(np.int16)  # the parallel stage's type (see test_chunk_gather_equals_the_row_sweep)
+    stored, heads, back = voxel_major(entries, nq16, DirectionPairs(offsets, pairs), 0, len(pairs), chunk, 3, solid)
+    one = voxel_major(entries, nq16, DirectionPairs(offsets, pairs), 0, len(pairs), chunk, 1, solid)
     # whatever the thread count, bit for bit
     assert np.array_equal(one[0], stored) and np.array_equal(one[1], heads) and np.array_equal(one[2], back)
     # restated: walk the voxels, and for each the pairs in order, taking the

@@ -120,7 +120,8 @@ def test_crease_normals_are_the_mean_normal_of_the_surface_in_the_cube():
     want_n = np.zeros((len(ijk), 3))
     for v in np.flatnonzero(select):
         for t in range(len(tri)):
-            a = clipped_area(np.ascontiguousarray(tri[t]), *ijk[v])
+            # int64 corners, as the kernels that call it pass them: one compile
+            a = clipped_area(np.ascontiguousarray(tri[t]), *ijk[v].astype(np.int64))
             want_a[v] += a
             want_n[v] += a * fn[t]
     assert want_a.sum() > 20  # the triangles cross many selected cubes
@@ -151,7 +152,7 @@ def test_block_edge_voxels_point_the_way_their_surface_does():
 
     worst_before = worst_after = 1.0
     for v in np.flatnonzero(crease):
-        mean = sum(clipped_area(np.ascontiguousarray(t), *ijk[v]) * n for t, n in zip(tris, fn))
+        mean = sum(clipped_area(np.ascontiguousarray(t), *ijk[v].astype(np.int64)) * n for t, n in zip(tris, fn))
         mean = mean / np.linalg.norm(mean)
         worst_before = min(worst_before, float(normal[v] @ mean))
         worst_after = min(worst_after, float(fixed[v] @ mean))
