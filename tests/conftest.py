@@ -13,7 +13,7 @@ The suite runs in pytest-xdist processes (``addopts`` in pyproject.toml).  On a
 fresh clone most of its time is numba compiling kernels, so the files that
 compile the same kernels form one ``xdist_group`` (one process compiles them;
 the other loads nothing it did not need), and the group that compiles the
-parallel-lines kernel, the longest, is dealt first.  Each process's numba
+parallel-lines kernel, the longest, is dealt first (the order: ``_deal_rank``).  Each process's numba
 kernels get its share of the cores, so that one process's parallel kernels
 do not slow the other's compile.
 """
@@ -81,6 +81,30 @@ COMPILE_GROUPS = {
     "test_seams.py": "elements",  # the surface elements' kernels compile once
 }
 _FIRST = "parallel_lines"
+# the first test of that group: a quick one that compiles trace_pairs, so the
+# compile is under way from the start and soon in the cache for the others
+_FIRST_TEST = "test_closed_box_has_no_leaks"
+
+
+def _deal_rank(item):
+    """Where a test's unit goes in the deal (stable sort: file order otherwise).
+
+    One process takes the parallel-lines group first and compiles
+    ``trace_pairs`` (the longest compile) in-process; the other starts on
+    the analytic cases of the walk, which need no trace_pairs, then the
+    reference group (the longest unit, whose default job is parallel
+    lines).  A job with parallel lines that started before the compile was
+    in the cache would compile it again in its dask worker, beside the first.
+    """
+    name = Path(str(item.fspath)).name
+    group = COMPILE_GROUPS.get(name)
+    if group == _FIRST:
+        return 0, item.originalname != _FIRST_TEST
+    if name == "test_analytic.py" and "parallel" not in item.name:
+        return 1, False
+    if group == "reference":
+        return 2, False
+    return 3, False
 
 
 @pytest.hookimpl(tryfirst=True)
@@ -90,4 +114,4 @@ def pytest_collection_modifyitems(config, items):
         group = COMPILE_GROUPS.get(Path(str(item.fspath)).name)
         if group and not item.get_closest_marker("xdist_group"):
             item.add_marker(pytest.mark.xdist_group(group))
-    items.sort(key=lambda item: COMPILE_GROUPS.get(Path(str(item.fspath)).name) != _FIRST)
+    items.sort(key=_deal_rank)
