@@ -563,44 +563,55 @@ def trace_pairs(neighbours, dims, vox, directions, p0, p1, layouts, threads):
     counts : (p1 - p0, 2) int64, the entries of v and of -v (front voxels
         ``v . nq > 0`` and ``< 0``) of each pair
     """
+    n = vox.nq.shape[0]
+    npairs = p1 - p0
+    entries = np.empty((npairs, n), np.int32)
+    counts = np.zeros((npairs, 2), np.int64)
+    # the parallel loop only deals the workers; their work is one serial
+    # kernel (_trace_worker): numba compiles a parallel loop's body several
+    # times over, and this body is the largest of the project
+    for t in prange(threads):
+        _trace_worker(t, threads, neighbours, dims, vox, directions, p0, layouts, entries, counts)
+    return entries, counts
+
+
+@kernel
+def _trace_worker(t, threads, neighbours, dims, vox, directions, p0, layouts, entries, counts):
+    # pairs t, t + threads, ... of trace_pairs, with this worker's own scratch
     ijk, nq, crease = vox
     nb_start, nb_ids = neighbours
     offsets, pairs = directions
     n = nq.shape[0]
-    npairs = p1 - p0
-    entries = np.empty((npairs, n), np.int32)
-    counts = np.zeros((npairs, 2), np.int64)
+    npairs = entries.shape[0]
     lines_cap = (dims[0] + dims[1] + dims[2] + 2) ** 2
-    for t in prange(threads):
-        last = np.empty(lines_cap, np.int32)
-        nxt = np.empty(n, np.int32)
-        prv = np.empty(n, np.int32)
-        for j in range(t, npairs, threads):
-            d = pairs[p0 + j, 0]
-            v0 = np.int64(offsets[d, 0])
-            v1 = np.int64(offsets[d, 1])
-            v2 = np.int64(offsets[d, 2])
-            A, B, C, a, b, c, sB, sC = line_frame(v0, v1, v2)
-            link_lines((v0, v1, v2), dims, layouts, last, nxt, prv)
-            pos = 0
-            front = 0
-            for x in range(n):
-                ix = index(x)
-                dot = v0 * nq[ix, 0] + v1 * nq[ix, 1] + v2 * nq[ix, 2]
-                if dot > 0:
-                    h = _resolve(x, True, v0, v1, v2, nxt, ijk, nq, crease, nb_start, nb_ids, A, B, C,
-                                 a, b, c, sB, sC)
-                    entries[j, index(pos)] = h
-                    pos += 1
-                    front += 1
-                elif dot < 0:
-                    h = _resolve(x, False, -v0, -v1, -v2, prv, ijk, nq, crease, nb_start, nb_ids, A, B, C,
-                                 a, b, c, sB, sC)
-                    entries[j, index(pos)] = h
-                    pos += 1
-            counts[j, 0] = front
-            counts[j, 1] = pos - front
-    return entries, counts
+    last = np.empty(lines_cap, np.int32)
+    nxt = np.empty(n, np.int32)
+    prv = np.empty(n, np.int32)
+    for j in range(t, npairs, threads):
+        d = pairs[p0 + j, 0]
+        v0 = np.int64(offsets[d, 0])
+        v1 = np.int64(offsets[d, 1])
+        v2 = np.int64(offsets[d, 2])
+        A, B, C, a, b, c, sB, sC = line_frame(v0, v1, v2)
+        link_lines((v0, v1, v2), dims, layouts, last, nxt, prv)
+        pos = 0
+        front = 0
+        for x in range(n):
+            ix = index(x)
+            dot = v0 * nq[ix, 0] + v1 * nq[ix, 1] + v2 * nq[ix, 2]
+            if dot > 0:
+                h = _resolve(x, True, v0, v1, v2, nxt, ijk, nq, crease, nb_start, nb_ids, A, B, C,
+                             a, b, c, sB, sC)
+                entries[j, index(pos)] = h
+                pos += 1
+                front += 1
+            elif dot < 0:
+                h = _resolve(x, False, -v0, -v1, -v2, prv, ijk, nq, crease, nb_start, nb_ids, A, B, C,
+                             a, b, c, sB, sC)
+                entries[j, index(pos)] = h
+                pos += 1
+        counts[j, 0] = front
+        counts[j, 1] = pos - front
 
 
 @kernel(parallel=True)
