@@ -34,7 +34,7 @@ from pipeline.stages.voxelize import voxelize_stage
 from pipeline.stores import JobDir
 from workers import jit
 from workers.bundles import Chunk, Gathered, RowScratch, VoxelSet
-from workers.propagate import direction_weights, gather_chunk, pair_weights
+from workers.propagate import direction_weights, gather_chunk, pair_sky, pair_weights
 from workers.sphere import direction_solid_angles
 
 
@@ -101,13 +101,14 @@ def main(job_dir, chunks, rounds, write_docs_too):
     out = np.empty(chunk, np.int32)
     local = types.SimpleNamespace(buf=None)
     wbuf, ibuf = np.empty(max(1, pps)), np.empty(max(1, pps), np.int64)
-    background = np.zeros(3)
     weights = {s: pair_weights(vis.layout.pairs, *shards[s], vis.offsets, wdir) for s in {s for s, _, _ in pick}}
+    # a black sky, the default job's
+    skies = {s: pair_sky(vis.layout.pairs, *shards[s], np.zeros((len(vis.offsets), 3))) for s in weights}
 
     def gather(rows, s, k, n_k, b):
         head = vis.layout.heads[s, k]
         gather_chunk(Chunk(rows, n_k, int(head[0]), int(head[1])), weights[s], VoxelSet(ijk, nq, vox.crease), b,
-                     background, vis.buried, Gathered(acc, own), RowScratch(wbuf, ibuf))
+                     skies[s], vis.buried, Gathered(acc, own), RowScratch(wbuf, ibuf))
 
     # compile both precisions outside the timings, on a real chunk
     s, k, n_k = pick[0]

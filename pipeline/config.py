@@ -60,7 +60,20 @@ class MaterialSpec:
 
 @dataclass(frozen=True)
 class SceneSpec:
+    """What a line that leaves the grid sees (``workers.sky``).
+
+    sky : ``"uniform"`` (the ``background`` exitance in every direction) or ``"cie-overcast"`` (the
+    CIE standard overcast sky above the horizon, a ground below); zenith : (3,) the overcast sky's
+    zenith radiance W/(m^2 sr), or horizontal : (3,) the horizontal irradiance W/m^2 it gives an
+    unobstructed plane (exactly one of them); ground : the ground's reflectance; up : the world's up.
+    """
+
     background: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    sky: str = "uniform"
+    zenith: tuple[float, float, float] | None = None
+    horizontal: tuple[float, float, float] | None = None
+    ground: float = 0.2
+    up: tuple[float, float, float] = (0.0, 1.0, 0.0)
 
 
 @dataclass(frozen=True)
@@ -241,6 +254,18 @@ KEYS: tuple[Key, ...] = (
         "RGB exitance E in W/m^2, the paper's E (emitted radiance is E/pi)", lo=0.0),
     Key("[scene]", "background", "vector", SceneSpec.background,
         "exitance in W/m^2 seen by the lines that leave the grid (an open sky)", lo=0.0),
+    Key("[scene]", "sky", "string", SceneSpec.sky,
+        "`uniform`: the background in every direction; `cie-overcast`: the CIE standard overcast sky "
+        "(radiance L_z (1 + 2 sin γ) / 3 at altitude γ) above the horizon and a ground below it "
+        "(docs/outputs.md)", choices=("uniform", "cie-overcast")),
+    Key("[scene]", "zenith", "vector", None,
+        "the overcast sky's zenith radiance L_z, RGB W/(m² sr); or give `horizontal`", lo=0.0),
+    Key("[scene]", "horizontal", "vector", None,
+        "the overcast sky's horizontal irradiance E_h = 7π/9 L_z on an unobstructed plane, RGB W/m²; "
+        "or give `zenith`", lo=0.0),
+    Key("[scene]", "ground", "number", SceneSpec.ground,
+        "the ground's reflectance below the horizon of an overcast sky: it shows ground × E_h", lo=0.0, hi=1.0),
+    Key("[scene]", "up", "vector", SceneSpec.up, "the world's up, for the sky's altitude; not zero"),
     Key("[voxelization]", "resolution", "integer", VoxelizationSpec.resolution,
         "voxels along the longest side of the scene bounds: the voxel size is h = longest side / resolution",
         lo=4, hi=4096),
@@ -555,7 +580,17 @@ def parse_config(raw: dict, source: Path) -> JobConfig:
         )
 
     r = _Reader(source, "[scene]", raw.get("scene", {}))
-    scene = SceneSpec(background=r.read("background"))
+    scene = SceneSpec(background=r.read("background"), sky=r.read("sky"), zenith=r.read("zenith"),
+                      horizontal=r.read("horizontal"), ground=r.read("ground"), up=r.read("up"))
+    if math.hypot(*scene.up) == 0.0:
+        r.fail("up", "must not be zero")
+    if scene.sky == "cie-overcast":
+        if (scene.zenith is None) == (scene.horizontal is None):
+            r.fail("zenith", "an overcast sky needs exactly one of zenith and horizontal")
+        if any(scene.background):
+            r.fail("background", "an overcast sky replaces the background: leave it out")
+    elif scene.zenith is not None or scene.horizontal is not None:
+        r.fail("zenith" if scene.zenith is not None else "horizontal", 'only for sky = "cie-overcast"')
     r.done()
 
     r = _Reader(source, "[voxelization]", raw.get("voxelization", {}))
@@ -700,7 +735,10 @@ def config_document(config: JobConfig) -> dict:
         ],
         "materials": {name: {"reflectance": vec(m.reflectance), "exitance": vec(m.exitance)}
                       for name, m in config.materials.items()},
-        "scene": {"background": vec(config.scene.background)},
+        "scene": {"background": vec(config.scene.background), "sky": config.scene.sky,
+                  "ground": float(config.scene.ground), "up": vec(config.scene.up),
+                  **{k: vec(getattr(config.scene, k)) for k in ("zenith", "horizontal")
+                     if getattr(config.scene, k) is not None}},
         "voxelization": {"resolution": config.voxelization.resolution, "elements": config.voxelization.elements},
         "visibility": {
             "radius": float(v.radius), "method": v.method, "shard_voxels": v.shard_voxels,

@@ -224,8 +224,8 @@ def _visibility_bytes(n: int, radius: float) -> int:
 
 
 def _warn_if_dark(config: JobConfig, vox):
-    # with no emitting voxel and a black background the answer is B = 0
-    if any(config.scene.background):
+    # with no emitting voxel and a black sky the answer is B = 0
+    if any(config.scene.background) or config.scene.sky != "uniform":
         return
     emits = vox.exitance.max(axis=1) > 0  # (M,) per material
     if (emits[vox.material] & (vox.emission_weight > 0)).any():

@@ -20,6 +20,7 @@ from pipeline import schema
 from pipeline.config import SensorSpec, load_config
 from pipeline.errors import UserError
 from pipeline.integrity import check_whole_array
+from pipeline.scene import scene_sky
 from pipeline.stores import JobDir
 from workers.elements import ANCHOR_SCALE
 from workers.grid import Grid
@@ -32,7 +33,7 @@ class Results:
     position : (N, 3) world, where each element sits (its anchor); normal : (N, 3) unit, the way it faces;
     material, object : (N,) int32 indices into material_names, object_names; front : (N,) bool the mesh's
     side; b, h : (N, 3) float32 W/m^2 radiosity and irradiance; sky : (N,) its sky view factor;
-    grid : the voxel grid; bounds : the scene's bounding box; background : (3,) W/m^2;
+    grid : the voxel grid; bounds : the scene's bounding box; background : the sky (``workers.sky.Sky``, W/m^2);
     octree : (children (M, 8) int32, depth), count (N,) int32, anchor (N, 3) int32, ijk (N, 3) int32: what
     rays walk; exitance (M, 3) W/m^2 per material, emission_weight (N,) (``pipeline.schema``).
     """
@@ -51,7 +52,7 @@ class Results:
     object_names: tuple
     grid: Grid
     bounds: tuple
-    background: np.ndarray
+    background: tuple
     octree: tuple
     count: np.ndarray
     anchor: np.ndarray
@@ -127,7 +128,7 @@ def open_results(job_dir) -> Results:
         job.root, config, position, read(schema.VOXELS_NORMAL), read(schema.VOXELS_MATERIAL),
         read(schema.VOXELS_OBJECT), read(schema.ELEMENTS_FRONT).astype(bool), read(schema.RADIOSITY_B),
         read(schema.RADIOSITY_H), read(schema.RADIOSITY_SKY), tuple(attrs["material_names"]),
-        tuple(attrs["object_names"]), grid, bounds, np.asarray(config.scene.background, np.float64),
+        tuple(attrs["object_names"]), grid, bounds, scene_sky(config.scene),
         (read(schema.OCTREE_CHILDREN), int(attrs["octree_depth"])), read(schema.ELEMENTS_COUNT), anchor, ijk,
         read(schema.MATERIALS_EXITANCE).astype(np.float64), read(schema.VOXELS_EMISSION_WEIGHT).astype(np.float64),
     )

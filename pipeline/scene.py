@@ -115,6 +115,15 @@ def load_scene(config: JobConfig) -> Scene:
     )
 
 
+def scene_sky(spec):
+    """The ``workers.sky.Sky`` of a config's ``[scene]`` (a ``pipeline.config.SceneSpec``)."""
+    from workers.sky import overcast_sky, uniform_sky
+
+    if spec.sky == "cie-overcast":
+        return overcast_sky(spec.up, zenith=spec.zenith, horizontal=spec.horizontal, ground=spec.ground)
+    return uniform_sky(spec.background)
+
+
 def object_names(config: JobConfig) -> tuple[str, ...]:
     """Each ``[[objects]]`` entry's name: its ``name`` key, else its mesh file's stem, made distinct by ``#2``, ``#3``..."""
     names, seen = [], set()

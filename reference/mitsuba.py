@@ -74,7 +74,7 @@ class MeshScene(NamedTuple):
     triangles: np.ndarray  # (T, 3, 3) float, world
     triangle_material: np.ndarray  # (T,) int, material index
     materials: list  # per material index: (reflectance rgb, exitance rgb W/m^2)
-    background: tuple  # exitance of the sky, rgb W/m^2
+    background: tuple  # exitance of the sky, rgb W/m^2, or a workers.sky.Sky
 
 
 class Sensors(NamedTuple):
@@ -107,10 +107,39 @@ def shapes(mi, scene: MeshScene) -> dict:
         params["faces"] = faces.ravel()
         params.update()
         out[f"material{k}"] = mesh
-    if max(scene.background) > 0.0:
+    if hasattr(scene.background, "up"):  # a workers.sky.Sky
+        out["background"] = sky_envmap(mi, scene.background)
+    elif max(scene.background) > 0.0:
         out["background"] = {"type": "constant",
                              "radiance": {"type": "rgb", "value": [float(b) / math.pi for b in scene.background]}}
     return out
+
+
+# rows of the latitude-longitude image of a sky: the horizon's step falls between two rows
+SKY_ROWS = 2048
+
+
+def sky_envmap(mi, sky) -> dict:
+    """An ``envmap`` emitter of a ``workers.sky.Sky``: its radiance B(d) / pi as a latitude-longitude image.
+
+    Mitsuba's envmap has its pole on +y; ``to_world`` turns +y to the sky's
+    up.  The radiance depends on the altitude only, so the image is one
+    column repeated; an even number of rows puts the horizon on a row edge.
+    """
+    from workers.sky import sky_exitance
+
+    theta = (np.arange(SKY_ROWS) + 0.5) / SKY_ROWS * math.pi  # from the pole
+    d = np.stack([np.sin(theta), np.cos(theta), np.zeros_like(theta)], axis=1)  # +y up in the image's frame
+    up_sky = type(sky)(np.array([0.0, 1.0, 0.0]), sky.above, sky.slope, sky.below)
+    column = sky_exitance(up_sky, d) / math.pi
+    image = np.ascontiguousarray(np.repeat(column[:, None, :], 8, axis=1).astype(np.float32))
+    up = np.asarray(sky.up, np.float64) / np.linalg.norm(sky.up)
+    y = np.array([0.0, 1.0, 0.0])
+    axis = np.cross(y, up)
+    angle = math.degrees(math.atan2(np.linalg.norm(axis), float(y @ up)))
+    to_world = (mi.ScalarTransform4f.rotate(axis.tolist() if np.linalg.norm(axis) > 1e-12 else [1.0, 0.0, 0.0],
+                                            angle))
+    return {"type": "envmap", "bitmap": mi.Bitmap(image), "to_world": to_world}
 
 
 def integrator(block_size=0) -> dict:

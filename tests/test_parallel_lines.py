@@ -24,7 +24,16 @@ from workers.parallel_lines import (
 )
 from workers.buried import back_weight_rows
 from workers.bundles import Chunk, DirectionPairs, DirectionWeights, Gathered, Octree, RowScratch, SweepTerms, VoxelSet
-from workers.propagate import direction_weights, finish_jacobi, gather_chunk, jacobi_rows, pair_weights, weight_scales
+from workers.propagate import (
+    direction_weights,
+    finish_jacobi,
+    gather_chunk,
+    jacobi_rows,
+    pair_sky,
+    pair_weights,
+    sky_table,
+    weight_scales,
+)
 from workers.sphere import discrete_sphere
 from workers.visibility import front_counts
 
@@ -255,7 +264,8 @@ def test_chunk_gather_equals_the_row_sweep():
     rng = np.random.default_rng(0)
     b = rng.random((n, 3))
     emit, rho = rng.random((n, 3)), 0.9 * rng.random((n, 3))
-    background = np.array([0.3, 0.2, 0.1])
+    # a sky of its own along every direction: the two layouts must look up the same one
+    background = rng.random((len(offsets), 3))
     scale, _ = weight_scales(nq, offsets, solid, True)
     wdir = direction_weights(offsets, solid)
     # some rows see only themselves, some themselves on their back hits (workers.buried)
@@ -263,7 +273,7 @@ def test_chunk_gather_equals_the_row_sweep():
     back_rows = back_weight_rows(rows, 0, nq, offsets, solid)
     want = np.empty_like(b)
     vox = VoxelSet(ijk, nq, crease)
-    terms = SweepTerms(scale, emit, rho, background, buried)
+    terms = SweepTerms(scale, emit, rho, sky_table(background, len(offsets)), buried)
     jacobi_rows(rows, 0, vox, DirectionWeights(offsets, wdir), terms, b, want)
     backs = []
     for chunk in (37, 1 << 20):
@@ -279,8 +289,8 @@ def test_chunk_gather_equals_the_row_sweep():
             for k in range(len(heads)):
                 part = stored[k * chunk : (k + 1) * chunk]
                 scratch = RowScratch(np.empty(len(weights.v)), np.empty(len(weights.v), np.int64))
-                gather_chunk(Chunk(part, len(part), heads[k, 0], heads[k, 1]), weights, vox, b, background, buried,
-                             Gathered(acc[t], own[t]), scratch)
+                gather_chunk(Chunk(part, len(part), heads[k, 0], heads[k, 1]), weights, vox, b,
+                             pair_sky(pairs, p0, p1, background), buried, Gathered(acc[t], own[t]), scratch)
         got_b = np.empty_like(b)
         finish_jacobi(acc, own, emit, rho, scale, got_b)
         assert np.allclose(got_b, want, rtol=1e-12, atol=1e-12), chunk

@@ -143,7 +143,8 @@ class SweepTerms(NamedTuple):
     scale : (N,) float64, ``s(x) / |nq_x|`` (``workers.propagate.weight_scales``)
     emit : (N, 3) float64 exitance, W/m^2
     rho : (N, 3) float64 reflectance
-    background : (3,) float64 exitance seen by lines leaving the grid, W/m^2
+    background : (D, 3) float64 exitance seen by the line of each direction that leaves the grid, W/m^2
+        (``workers.propagate.sky_table``)
     buried : (N,) int8, OPEN, SEALED or PARTIAL (``workers.buried``)
     """
 
@@ -230,7 +231,8 @@ class Shading(NamedTuple):
     ------
     radiance : (N, 3) float32 per-voxel outgoing radiance, W/(m^2 sr)
     normals : (N, 3) float32 unit voxel normals
-    background : (3,) float64 radiance of rays that leave the grid
+    background : (4, 3) float64 ``workers.sky.sky_rows``, what a ray that leaves the grid sees (radiance
+        for the render, exitance for the sensors)
     radius : float, the tent filter's radius, voxels
     power : int, exponent of the normal-agreement weight
     count : (N,) int32, at a voxel's first element its number of elements

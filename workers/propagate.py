@@ -4,7 +4,7 @@
 
 with ``w_j(x) = cos(theta(x, v_j)) A(v_j)`` over the front directions of x
 (the same integer test ``v . nq_x > 0`` that laid out the visibility row), a
-line that left the grid contributing the background exitance, and ``s(x)``
+line that left the grid contributing the sky's exitance along v_j, and ``s(x)``
 either ``1`` (the paper's weights) or ``1 / sum_j w_j(x)``.  The paper's sum
 tends to 1 only as R grows (Lemma 1): at R = 30 a z-facing voxel sums to
 1.001, enough to make a closed scene with rho near 1 gain energy, so by
@@ -66,15 +66,50 @@ def _weight_scales(nq, offsets, solid_angle, normalize):
 
 
 @kernel(inline="always")
-def _add_hit(a0, a1, a2, w, y, b, background):
-    # the running sum plus w B(y): the background for a line that left the
-    # grid (MISS), nothing for other negative ids (padding)
+def _add_hit(a0, a1, a2, w, y, b, sky, k):
+    # the running sum plus w B(y): the sky's exitance along the line's
+    # direction (row k of the table ``sky``) for a line that left the grid
+    # (MISS), nothing for other negative ids (padding)
     if y >= 0:
         u = index(y)  # unsigned: no negative-index fix-up (workers.jit.index)
         return a0 + w * b[u, 0], a1 + w * b[u, 1], a2 + w * b[u, 2]
     if y == MISS:
-        return a0 + w * background[0], a1 + w * background[1], a2 + w * background[2]
+        return a0 + w * sky[k, 0], a1 + w * sky[k, 1], a2 + w * sky[k, 2]
     return a0, a1, a2
+
+
+@kernel(inline="always")
+def _add_pair_hit(a0, a1, a2, w, y, b, sky, code):
+    # _add_hit for an entry of a parallel-lines row: ``code`` is its pair i
+    # (direction v) or -1 - i (-v), ``sky`` the shard's (2P, 3) table of
+    # pair_sky; the row of the table is worked out only for a miss
+    if y >= 0:
+        u = index(y)
+        return a0 + w * b[u, 0], a1 + w * b[u, 1], a2 + w * b[u, 2]
+    if y == MISS:
+        k = 2 * code if code >= 0 else 2 * (-1 - code) + 1
+        return a0 + w * sky[k, 0], a1 + w * sky[k, 1], a2 + w * sky[k, 2]
+    return a0, a1, a2
+
+
+def sky_table(background, n_directions):
+    """``(D, 3) float64`` the exitance each sphere direction's line sees when it leaves the grid.
+
+    ``background``: a ``(D, 3)`` table (``workers.sky.sky_exitance`` of the
+    sphere's directions), or one ``(3,)`` exitance for every direction.
+    """
+    bg = np.asarray(background, np.float64)
+    if bg.ndim == 1:
+        return np.ascontiguousarray(np.broadcast_to(bg.reshape(1, 3), (int(n_directions), 3)))
+    if bg.shape != (int(n_directions), 3):
+        raise ValueError(f"a sky table must be ({n_directions}, 3), got {bg.shape}")
+    return np.ascontiguousarray(bg)
+
+
+def pair_sky(pairs, p0, p1, table):
+    """``(2P, 3)`` the sky table of a shard's pairs ``p0 .. p1``: rows ``2i`` for v, ``2i + 1`` for -v (:func:`gather_chunk`)."""
+    first, second = pairs[p0:p1, 0], pairs[p0:p1, 1]
+    return np.ascontiguousarray(np.stack([table[first], table[second]], axis=1).reshape(-1, 3))
 
 
 @kernel(inline="always")
@@ -119,7 +154,7 @@ def _gather(hits, r, x, nq, ijk, offsets, wdir, b, background, buried):
         if partial and not _escapes(x, y, offsets[d, 0], offsets[d, 1], offsets[d, 2], nq, ijk):
             own += dot * wdir[d]  # at a solid's foot: only the lines that escape keep their hits
         else:
-            a0, a1, a2 = _add_hit(a0, a1, a2, dot * wdir[d], y, b, background)
+            a0, a1, a2 = _add_hit(a0, a1, a2, dot * wdir[d], y, b, background, d)
     return a0, a1, a2, own
 
 
@@ -158,7 +193,8 @@ def jacobi_rows(hits, row0, vox, dirs, terms, b_old, b_new):
     dirs : DirectionWeights: offsets (D, 3) int32, wdir (D,) float64 ``A(v) / |v|``
     terms : SweepTerms: scale (N,) float64 from :func:`weight_scales`; emit,
         rho (N, 3) float64 exitance (W/m^2) and reflectance per voxel;
-        background (3,) float64 exitance seen by lines leaving the grid;
+        background (D, 3) float64 exitance seen by the line of each direction
+        that leaves the grid (:func:`sky_table`);
         buried (N,) int8, voxels inside a solid (``workers.buried``): every
         line of a SEALED voxel, and every line of a PARTIAL one that does not
         escape (a back hit, a miss, a hit next to it), sees the voxel itself
@@ -260,7 +296,8 @@ def gather_chunk(chunk, weights, vox, b, background, buried, gathered, scratch):
     weights : PairWeights, from :func:`pair_weights`
     vox : VoxelSet: nq (N, 3) int, ijk (N, 3) int32 voxel coordinates (crease is not read)
     b : (N, 3) float64 radiosity read by this sweep
-    background : (3,) float64 exitance seen by lines leaving the grid, W/m^2
+    background : (2P, 3) float64 exitance seen by a line of each pair's
+        directions that leaves the grid, W/m^2 (:func:`pair_sky`)
     buried : (N,) int8, voxels inside a solid (``workers.buried``): every
         line of a SEALED voxel, and every line of a PARTIAL one that does not
         escape (a back hit, a miss, a hit next to it), sees the voxel itself
@@ -313,7 +350,7 @@ def gather_chunk(chunk, weights, vox, b, background, buried, gathered, scratch):
                 sign = 1 if i >= 0 else -1
                 i = i if i >= 0 else -1 - i
                 if _escapes(x, y, sign * vv[i, 0], sign * vv[i, 1], sign * vv[i, 2], nq, ijk):
-                    a0, a1, a2 = _add_hit(a0, a1, a2, wbuf[j], y, b, background)
+                    a0, a1, a2 = _add_hit(a0, a1, a2, wbuf[j], y, b, background, 2 * i + (0 if sign > 0 else 1))
                 else:
                     own[x] += wbuf[j]
         else:
@@ -321,7 +358,7 @@ def gather_chunk(chunk, weights, vox, b, background, buried, gathered, scratch):
             # entry of the store every sweep
             base = index(k - j0)
             for j in range(index(j0), index(j1)):
-                a0, a1, a2 = _add_hit(a0, a1, a2, wbuf[j], rows[base + j], b, background)
+                a0, a1, a2 = _add_pair_hit(a0, a1, a2, wbuf[j], rows[base + j], b, background, ibuf[j])
         k += j1 - j0
         acc[ix, 0] += a0
         acc[ix, 1] += a1

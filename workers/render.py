@@ -32,6 +32,7 @@ from workers.bundles import Octree, Shading
 from workers.elements import ANCHOR_SCALE
 from workers.jit import kernel
 from workers.octree import EMPTY, locate
+from workers.sky import sky_at, sky_rows
 
 # Radius of the tent filter of the shading, in voxels: wide enough that the
 # 3x3x3 neighbourhood of a wall voxel blends into its neighbours (no blocks),
@@ -251,8 +252,7 @@ def _shade(octree, o, d, shading, cell, out):
     radiance, normals, background, radius, power, count, anchor = shading
     first, t = _cast(octree, o, d, cell)
     if first == EMPTY:
-        for c in range(3):
-            out[c] = background[c]
+        out[0], out[1], out[2] = sky_at(background, d[0], d[1], d[2])
         return
     leaf = _facing(first, count, normals, anchor, cell, o, d)
     px = o[0] + t * d[0]
@@ -392,7 +392,8 @@ def render(octree, origin, h, radiance, normals, ray_origin, ray_dirs, backgroun
     normals : (N, 3) float32
         Unit voxel normals (their sign only matters relative to neighbours).
     ray_origin : (3,) world; ray_dirs : (H, W, 3) world directions (nonzero).
-    background : (3,) radiance of rays that leave the grid.
+    background : (3,) radiance of rays that leave the grid, or a ``workers.sky.Sky`` (in radiance) that
+        depends on the ray's direction.
     count, anchor : (N,) int32, (N, 3) int32, the surface elements of each
         voxel (``pipeline.schema.ELEMENTS_COUNT``, ``ELEMENTS_ANCHOR``): a ray
         sees the element of its voxel that faces it.  None: one element a voxel.
@@ -409,7 +410,7 @@ def render(octree, origin, h, radiance, normals, ray_origin, ray_dirs, backgroun
     nrm = np.ascontiguousarray(normals, np.float32)
     if rad.ndim != 2 or rad.shape[1] != 3 or nrm.shape != rad.shape:
         raise ValueError(f"radiance {rad.shape} and normals {nrm.shape} must both be (N, 3)")
-    bg = np.asarray(background, np.float64).reshape(3)
+    bg = sky_rows(background)
     n = len(rad)
     count = np.ones(n, np.int32) if count is None else np.ascontiguousarray(count, np.int32)
     anchor = np.zeros((n, 3), np.int32) if anchor is None else np.ascontiguousarray(anchor, np.int32)
@@ -575,7 +576,7 @@ def _probe_kernel(octree, points, frames, local, shading, reflected, emitters):
     n = points.shape[0]
     k = local.shape[0]
     out = np.zeros((n, 3))
-    background = shading.background
+    sky = shading.background
     for i in prange(n):
         cell = np.empty(3, np.int64)
         o = np.empty(3)
@@ -590,9 +591,10 @@ def _probe_kernel(octree, points, frames, local, shading, reflected, emitters):
             if f == BLOCKED:
                 continue
             if f == EMPTY:
-                a0 += background[0]
-                a1 += background[1]
-                a2 += background[2]
+                s0, s1, s2 = sky_at(sky, d[0], d[1], d[2])
+                a0 += s0
+                a1 += s1
+                a2 += s2
             else:
                 a0 += reflected[f, 0]
                 a1 += reflected[f, 1]
@@ -640,7 +642,7 @@ def probe(octree, origin, h, points, normals, b, count, element_normals, anchor,
     b : (N, 3) the elements' radiosity, W/m^2
     count, element_normals, anchor : the elements of each voxel (``pipeline.schema.ELEMENTS_COUNT``,
         ``VOXELS_NORMAL``, ``ELEMENTS_ANCHOR``)
-    background : (3,) W/m^2, the exitance a ray that leaves the grid sees
+    background : (3,) W/m^2, the exitance a ray that leaves the grid sees, or a ``workers.sky.Sky``
     rays : rays per point
     emit : (N, 3) W/m^2 the elements' emitted exitance E (None: nothing emits), column : (N,) voxel^2 the
         area each stands for (``workers.emission.voxel_area``), ijk : (N, 3) their voxels (needed with emit)
@@ -662,7 +664,7 @@ def probe(octree, origin, h, points, normals, b, count, element_normals, anchor,
     count = np.ascontiguousarray(count, np.int32) if count is not None else np.ones(n, np.int32)
     anchor = np.ascontiguousarray(anchor, np.int32) if anchor is not None else np.zeros((n, 3), np.int32)
     nrm = np.ascontiguousarray(element_normals, np.float32)
-    shading = Shading(np.ascontiguousarray(b, np.float32), nrm, np.asarray(background, np.float64).reshape(3),
+    shading = Shading(np.ascontiguousarray(b, np.float32), nrm, sky_rows(background),
                       float(TENT_RADIUS), NORMAL_POWER, count, anchor)
     if len(pts) == 0:
         return np.zeros((0, 3))

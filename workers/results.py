@@ -115,11 +115,12 @@ def surface_table(g: Groups, s: ElementState):
     }
 
 
-def energy_balance(s: ElementState, background):
+def energy_balance(s: ElementState, sky_in):
     """The job's power balance, ``dict`` of (3,) W per channel and the relative imbalance.
 
     Over the elements' columns C: ``emitted`` sum E C, ``from_sky`` what
-    the background sends in (sum C F_sky background), ``absorbed`` sum
+    the sky sends in (sum C H_sky, ``sky_in (N, 3)`` W/m^2 the irradiance each
+    element's lines that leave the grid bring), ``absorbed`` sum
     (1 - rho) H C, ``escaped`` what leaves through the lines that leave the
     grid (sum B C F_sky), and
     ``imbalance`` (emitted + from_sky - absorbed - escaped) / (emitted +
@@ -127,10 +128,9 @@ def energy_balance(s: ElementState, background):
     so its transport is reciprocal only on average: the imbalance measures
     by how much.
     """
-    background = np.asarray(background, np.float64).reshape(3)
     a = s.column[:, None]
     emitted = (s.emit * a).sum(axis=0)
-    from_sky = (s.sky[:, None] * a).sum(axis=0) * background
+    from_sky = (np.asarray(sky_in, np.float64) * a).sum(axis=0)
     absorbed = ((1.0 - s.rho) * s.h * a).sum(axis=0)
     escaped = (s.b * s.sky[:, None] * a).sum(axis=0)
     source = emitted + from_sky

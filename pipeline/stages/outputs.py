@@ -65,7 +65,7 @@ def outputs_stage(config, job: JobDir, vox: Voxels, vis: Visibility, rad: Radios
     table = surface_table(g, state)
     mesh = vox.mesh_area[g.object, g.material] if vox.mesh_area is not None else np.full(g.count, np.nan)
     atomic_write_bytes(job.root / SURFACES_CSV, _surfaces_csv(names, table, mesh).encode())
-    balance = energy_balance(state, config.scene.background)
+    balance = energy_balance(state, rad.sky_in)
     atomic_write_json(job.root / ENERGY_JSON, {
         "units": "W/m^2 x world units^2 (W with meshes in metres), per RGB channel",
         **{k: [float(x) for x in v] for k, v in balance.items()},

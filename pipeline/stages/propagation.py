@@ -19,6 +19,7 @@ import numpy as np
 from pipeline import schema
 from pipeline.config import JobConfig
 from pipeline.progress import say
+from pipeline.scene import scene_sky
 from pipeline.stages.keys import digest
 from pipeline.stages.sweeps import SweepInputs
 from pipeline.stages.visibility import Visibility, method_for
@@ -31,6 +32,7 @@ from workers.emission import voxel_area
 from workers.propagate import direction_weights, weight_scales
 from workers.shoot import SMALL_EMITTER_VOXELS, ShotScene, shoot_emitters, shooters
 from workers.silhouette import open_sides
+from workers.sky import sky_exitance
 from workers.sphere import direction_solid_angles
 
 # Bump when a rule of the propagation changes that the key's inputs do not
@@ -45,7 +47,8 @@ class Radiosity:
 
     b : (N, 3) float64 W/m^2 radiosity, h : (N, 3) float64 W/m^2 irradiance
     (:func:`irradiance`), sky : (N,) float64 the sky view factor (the share
-    of each element's lines that leave the grid), iterations, history, the
+    of each element's lines that leave the grid), sky_in : (N, 3) W/m^2
+    the irradiance those lines bring from the sky, iterations, history, the
     sweep resumed from.
     """
 
@@ -55,6 +58,7 @@ class Radiosity:
     resumed_from: int
     h: np.ndarray = None
     sky: np.ndarray = None
+    sky_in: np.ndarray = None
 
 
 @dataclass(frozen=True)
@@ -81,7 +85,8 @@ def propagation_key(vox: Voxels, vis: Visibility, config: JobConfig, shot: np.nd
     shot_ids = np.flatnonzero(shot) if shot is not None else np.zeros(0, np.int64)
     return digest(
         "propagation", PROPAGATION_VERSION, vis.key, vox.material, vox.reflectance, vox.exitance, vox.emission_weight,
-        config.scene.background, p.method, p.normalize_weights, p.extrapolate, p.anderson, p.direction_weights,
+        config.scene.background, config.scene.sky, config.scene.zenith, config.scene.horizontal, config.scene.ground,
+        config.scene.up, p.method, p.normalize_weights, p.extrapolate, p.anderson, p.direction_weights,
         # an array part of its own: digest hashes arrays by their bytes
         shot_ids, np.flatnonzero(vis.unseen) if vis.unseen is not None else np.zeros(0, np.int64),
     )
@@ -109,8 +114,8 @@ def propagation_stage(config: JobConfig, job: JobDir, vox: Voxels, vis: Visibili
     it0, state, history = start if start else (0, {"b": emit_sweep.copy()}, [])
     if start:
         say(f"propagate    resuming from the checkpoint of sweep {it0}", verbose)
-    inputs = SweepInputs(vox.nq, vox.ijk, vis.offsets, wdir, scale, emit_sweep, rho,
-                         np.asarray(config.scene.background, np.float64), vis.buried, vox.crease)
+    sky = sky_exitance(scene_sky(config.scene), vis.offsets)  # (D, 3) what each direction's lines see outside
+    inputs = SweepInputs(vox.nq, vox.ijk, vis.offsets, wdir, scale, emit_sweep, rho, sky, vis.buried, vox.crease)
     sweep, what = method_for(vis.method).sweep(job, vox, vis, inputs, p.method)
     accel = f", Anderson mixing of depth {p.anderson}" if p.anderson else (", extrapolating" if p.extrapolate else "")
     say(
@@ -123,13 +128,14 @@ def propagation_stage(config: JobConfig, job: JobDir, vox: Voxels, vis: Visibili
     b, it, converged = iterate(sweep, accelerator(p.anderson, p.extrapolate), loop, state, it0, history, verbose)
     del sweep
     t0 = time.perf_counter()
-    gather = gather_sweep(job, vox, vis, inputs)
-    h, sky = irradiance(gather, b, emit, emit_shot, rho, received, inputs.background)
-    del gather
+    unit = gather_sweep(job, vox, vis, inputs)
+    real = gather_sweep(job, vox, vis, inputs, sky) if sky.any() else None
+    h, sky_factor, sky_in = irradiance(unit, real, b, emit, emit_shot, rho, received)
+    del unit, real
     b = b + emit_shot
     store = job.open_store()
     write_array(store, schema.RADIOSITY_H, h.astype(np.float32))
-    write_array(store, schema.RADIOSITY_SKY, sky.astype(np.float32))
+    write_array(store, schema.RADIOSITY_SKY, sky_factor.astype(np.float32))
     say(f"propagate    irradiance and sky view factor of every element, {time.perf_counter() - t0:.1f}s", verbose)
     arr = write_array(store, schema.RADIOSITY_B, b.astype(np.float32))
     arr.attrs.update(
@@ -139,7 +145,7 @@ def propagation_stage(config: JobConfig, job: JobDir, vox: Voxels, vis: Visibili
     if not converged:
         say(f"propagate    stopped at max_iterations={p.max_iterations} with error bound {history[-1]['bound']:.3e}",
             verbose)
-    return Radiosity(b, it, history, it0, h, sky)
+    return Radiosity(b, it, history, it0, h, sky_factor, sky_in)
 
 
 # the reflectance of the gathering sweeps: small enough that B = rho s a / (1 - rho s own) is rho s a to 1e-6
@@ -156,49 +162,53 @@ def gather_inputs(vox: Voxels, vis: Visibility, config: JobConfig) -> SweepInput
                        np.zeros(3), vis.buried, vox.crease)
 
 
-def gather_sweep(job, vox, vis, inputs: SweepInputs):
-    """``gather(x) -> (N, 3)``: per element ``s sum_j w_j x(I(., v_j))`` over its lines, misses seeing 1.
+def gather_sweep(job, vox, vis, inputs: SweepInputs, background=None):
+    """``gather(x) -> (N, 3)``: per element ``s sum_j w_j x(I(., v_j))`` over its lines, misses seeing the sky.
 
     The sweep of the store with E = 0 and a reflectance so small that the
     lines the buried rule (``workers.buried``) lets an element see itself
     weigh nothing: what each element's lines that keep their hits gather,
-    plus the share of its lines that leave the grid (a background of 1 in
-    every channel).  One Jacobi sweep per call, streaming the store.
+    plus what its lines that leave the grid see: ``background`` (D, 3), by
+    default 1 in every channel and direction (so that ``gather(0)`` is the
+    sky view factor).  One Jacobi sweep per call, streaming the store.
     """
-    t = inputs._replace(emit=np.zeros_like(inputs.emit), rho=np.full_like(inputs.rho, GATHER_RHO),
-                        background=np.ones(3))
+    table = np.ones((len(vis.offsets), 3)) if background is None else background
+    t = inputs._replace(emit=np.zeros_like(inputs.emit), rho=np.full_like(inputs.rho, GATHER_RHO), background=table)
     sweep, _ = method_for(vis.method).sweep(job, vox, vis, t, "jacobi")
     return lambda x: sweep(np.ascontiguousarray(x, np.float64)) / GATHER_RHO
 
 
-def irradiance(gather, g, emit, emit_shot, rho, received, background):
-    """The irradiance H ``(N, 3)`` W/m^2 of every element, and its sky view factor ``(N,)``.
+def irradiance(unit, real, g, emit, emit_shot, rho, received):
+    """The irradiance H ``(N, 3)`` W/m^2 of every element, its sky view factor ``(N,)`` and its sky light ``(N, 3)``.
 
-    ``g`` (N, 3) is the sweeps' answer (B less the shot emitters' E),
-    ``emit`` (N, 3) every element's E, ``emit_shot`` that of the shot ones,
-    ``rho`` (N, 3) the propagation's reflectance, ``received`` (N, 3) the
-    shot irradiance, ``background`` (3,).
+    ``unit`` and ``real`` are :func:`gather_sweep` s with a sky of 1 and with
+    the job's (None for a black one); ``g`` (N, 3) is the sweeps' answer (B
+    less the shot emitters' E), ``emit`` (N, 3) every element's E,
+    ``emit_shot`` that of the shot ones, ``rho`` (N, 3) the propagation's
+    reflectance, ``received`` (N, 3) the shot irradiance.
 
     Where rho > 0, ``H = (B - E) / rho``: the solved B's own irradiance.
     Elsewhere (black, or an element no one sees) H is gathered from the
-    store: what its lines meet (``g``), the background through the lines that
-    leave the grid, the shot light, and its own B through the lines the
-    buried rule turns back to it.  The sky view factor is the share of an
-    element's lines that leave the grid, by the same rules.
+    store: what its lines meet (``g``), the sky through the lines that leave
+    the grid, the shot light, and its own B through the lines the buried
+    rule turns back to it.  The sky view factor is the share of an element's
+    lines that leave the grid, by the same rules, and the sky light what they
+    bring.
     """
     n = len(g)
     if n == 0:
-        return np.zeros((0, 3)), np.zeros(0)
-    sky = gather(np.zeros((n, 3)))[:, 0]
+        return np.zeros((0, 3)), np.zeros(0), np.zeros((0, 3))
+    sky = unit(np.zeros((n, 3)))[:, 0]
+    sky_in = real(np.zeros((n, 3))) if real is not None else np.zeros((n, 3))
     b = g + emit_shot
     h = np.where(rho > 0, (b - emit) / np.where(rho > 0, rho, 1.0), 0.0)
     black = ~(rho > 0)
     if black.any():
-        seen = gather(np.ones((n, 3)))[:, 0]  # 1 less the weight of the lines turned back to the element
-        direct = gather(g) - sky[:, None] + sky[:, None] * np.asarray(background, np.float64)[None, :]
+        seen = unit(np.ones((n, 3)))[:, 0]  # 1 less the weight of the lines turned back to the element
+        direct = real(g) if real is not None else unit(g) - sky[:, None]
         explicit = direct + received + (1.0 - seen)[:, None] * b
         h = np.where(black, explicit, h)
-    return np.maximum(h, 0.0), sky
+    return np.maximum(h, 0.0), sky, sky_in
 
 
 def iterate(sweep, accel, loop: Loop, state, it0=0, history=None, verbose=False):

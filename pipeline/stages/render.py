@@ -25,12 +25,14 @@ def render_stage(config: JobConfig, job: JobDir, vox: Voxels, b: np.ndarray, ver
     its illuminance in false colour); returns ``[(exr path, png path)]``."""
     from pipeline.images import false_colour, nice_top, path_inside, tonemap, write_exr, write_png
     from pipeline.stores import atomic_write_json
+    from pipeline.scene import scene_sky
     from workers.results import illuminance
+    from workers.sky import scaled
     from workers.render import camera_rays, render
 
     jit.set_threads(os.cpu_count())
     radiance = (b / np.pi).astype(np.float32)
-    background = np.asarray(config.scene.background, np.float64) / np.pi
+    background = scaled(scene_sky(config.scene), 1.0 / np.pi)  # the sky's radiance
     # every output path checked before the first camera renders
     outputs = [(path_inside(job.root, job.images.name, f"{cam.name}.exr"),
                 path_inside(job.root, job.images.name, f"{cam.name}.png")) for cam in config.cameras]

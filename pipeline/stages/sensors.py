@@ -24,12 +24,14 @@ import numpy as np
 
 from pipeline.config import ConfigError, SensorSpec
 from pipeline.progress import say
+from pipeline.scene import scene_sky
 from pipeline.stores import JobDir, atomic_write_bytes
 from workers import jit
 from workers.bundles import Octree
 from workers.emission import voxel_area
 from workers.render import probe
 from workers.results import illuminance
+from workers.sky import horizontal_irradiance
 
 SENSORS_DIR = "sensors"
 SUMMARY_CSV = "sensors.csv"
@@ -114,30 +116,50 @@ def measure(vox, b, emit, background, points, normals, rays):
                  background, rays, emit=emit, column=voxel_area(vox.normal), ijk=vox.ijk)
 
 
-def summary(irradiance):
-    """``dict`` of a set's figures: points, lux mean / min / max, uniformity (min / mean), mean RGB irradiance."""
+def daylight_factor(irradiance, horizontal):
+    """``(P,)`` %: the illuminance of ``irradiance (P, 3)`` over that of the unobstructed ``horizontal (3,)``."""
+    return 100.0 * illuminance(irradiance) / illuminance(horizontal)
+
+
+def summary(irradiance, horizontal=None):
+    """``dict`` of a set's figures: points, lux mean / min / max, uniformity (min / mean), mean RGB irradiance,
+    and under an overcast sky (``horizontal``: its unobstructed horizontal irradiance) the daylight
+    factor's mean and minimum, %."""
     lux = illuminance(irradiance)
     mean = float(lux.mean()) if len(lux) else float("nan")
-    return {"points": int(len(lux)), "lux_mean": mean, "lux_min": float(lux.min()), "lux_max": float(lux.max()),
-            "uniformity": float(lux.min()) / mean if mean > 0 else float("nan"),
-            "irradiance_mean": [float(x) for x in irradiance.mean(axis=0)]}
+    out = {"points": int(len(lux)), "lux_mean": mean, "lux_min": float(lux.min()), "lux_max": float(lux.max()),
+           "uniformity": float(lux.min()) / mean if mean > 0 else float("nan"),
+           "irradiance_mean": [float(x) for x in irradiance.mean(axis=0)]}
+    if horizontal is not None:
+        df = daylight_factor(irradiance, horizontal)
+        out.update(daylight_factor_mean=float(df.mean()), daylight_factor_min=float(df.min()))
+    return out
 
 
-def write_set(job: JobDir, name, points, normals, irradiance):
-    """``sensors/NAME.csv`` and ``.npz``; returns the set's :func:`summary`."""
+def write_set(job: JobDir, name, points, normals, irradiance, horizontal=None):
+    """``sensors/NAME.csv`` and ``.npz``; returns the set's :func:`summary`.
+
+    ``horizontal`` (3,) W/m^2: under an overcast sky, what it gives an
+    unobstructed horizontal plane; each point then also gets its daylight
+    factor, %.
+    """
     lux = illuminance(irradiance)
+    df = daylight_factor(irradiance, horizontal) if horizontal is not None else None
     out = io.StringIO()
     w = csv.writer(out, lineterminator="\n")
-    w.writerow(["x", "y", "z", "dx", "dy", "dz", "E_r", "E_g", "E_b", "lux"])
-    for p, d, e, v in zip(points, normals, irradiance, lux):
-        w.writerow([*(f"{c:.9g}" for c in p), *(f"{c:.6g}" for c in d), *(f"{c:.6g}" for c in e), f"{v:.6g}"])
+    w.writerow(["x", "y", "z", "dx", "dy", "dz", "E_r", "E_g", "E_b", "lux"]
+               + (["daylight_factor"] if df is not None else []))
+    for i, (p, d, e, v) in enumerate(zip(points, normals, irradiance, lux)):
+        w.writerow([*(f"{c:.9g}" for c in p), *(f"{c:.6g}" for c in d), *(f"{c:.6g}" for c in e), f"{v:.6g}"]
+                   + ([f"{df[i]:.6g}"] if df is not None else []))
     folder = job.root / SENSORS_DIR
     folder.mkdir(exist_ok=True)
     atomic_write_bytes(folder / f"{name}.csv", out.getvalue().encode())
     buf = io.BytesIO()
-    np.savez(buf, points=points, normals=normals, irradiance=irradiance, lux=lux)
+    extra = {} if df is None else {"daylight_factor": df}
+    np.savez(buf, points=points, normals=normals, irradiance=irradiance, lux=lux, **extra)
     atomic_write_bytes(folder / f"{name}.npz", buf.getvalue())
-    return summary(irradiance)
+    return summary(irradiance, horizontal)
 
 
 def write_summary(job: JobDir, figures: dict):
@@ -151,10 +173,11 @@ def write_summary(job: JobDir, figures: dict):
         rows[name] = {"name": name, "points": f["points"], "lux_mean": f"{f['lux_mean']:.6g}",
                       "lux_min": f"{f['lux_min']:.6g}", "lux_max": f"{f['lux_max']:.6g}",
                       "uniformity": f"{f['uniformity']:.4g}",
-                      **{f"E_{c}": f"{v:.6g}" for c, v in zip("rgb", f["irradiance_mean"])}}
+                      **{f"E_{c}": f"{v:.6g}" for c, v in zip("rgb", f["irradiance_mean"])},
+                      **{k: f"{f[k]:.4g}" for k in ("daylight_factor_mean", "daylight_factor_min") if k in f}}
     out = io.StringIO()
-    w = csv.DictWriter(out, ["name", "points", "lux_mean", "lux_min", "lux_max", "uniformity", "E_r", "E_g", "E_b"],
-                       lineterminator="\n")
+    w = csv.DictWriter(out, ["name", "points", "lux_mean", "lux_min", "lux_max", "uniformity", "E_r", "E_g", "E_b",
+                             "daylight_factor_mean", "daylight_factor_min"], lineterminator="\n", restval="")
     w.writeheader()
     for row in rows.values():
         w.writerow(row)
@@ -177,8 +200,10 @@ def sensors_stage(config, job: JobDir, vox, b, verbose=True, extra=(), only_extr
         t0 = time.perf_counter()
         points, normals = sensor_points(spec, vox.bounds)
         # B as stored (float32), for the same reason
-        e = measure(vox, b.astype(np.float32), emitted(vox), config.scene.background, points, normals, spec.rays)
-        f = figures[spec.name] = write_set(job, spec.name, points, normals, e)
+        sky = scene_sky(config.scene)
+        e = measure(vox, b.astype(np.float32), emitted(vox), sky, points, normals, spec.rays)
+        horizontal = horizontal_irradiance(sky) if config.scene.sky == "cie-overcast" else None
+        f = figures[spec.name] = write_set(job, spec.name, points, normals, e, horizontal)
         say(f"sensors      {spec.name}: {f['points']} points x {spec.rays} rays, illuminance mean {f['lux_mean']:.4g} "
             f"lux, min {f['lux_min']:.4g}, max {f['lux_max']:.4g}, uniformity {f['uniformity']:.3f}, "
             f"{time.perf_counter() - t0:.1f}s -> {SENSORS_DIR}/{spec.name}.csv", verbose)

@@ -15,7 +15,15 @@ import numpy as np
 
 from pipeline.chunks import prefetched
 from workers.bundles import Chunk, DirectionWeights, Gathered, RowScratch, SweepTerms, VoxelSet
-from workers.propagate import finish_jacobi, gather_chunk, gauss_seidel_rows, jacobi_rows, pair_weights
+from workers.propagate import (
+    finish_jacobi,
+    gather_chunk,
+    gauss_seidel_rows,
+    jacobi_rows,
+    pair_sky,
+    pair_weights,
+    sky_table,
+)
 
 
 class SweepInputs(NamedTuple):
@@ -28,7 +36,7 @@ class SweepInputs(NamedTuple):
     scale: np.ndarray  # (N,) float64 per-voxel weight factor (workers.propagate.weight_scales)
     emit: np.ndarray  # (N, 3) float64 W/m^2, the E the sweeps carry
     rho: np.ndarray  # (N, 3) float64 reflectance
-    background: np.ndarray  # (3,) float64 W/m^2
+    background: np.ndarray  # (D, 3) float64 W/m^2 the sky along each direction (or one (3,) for all)
     buried: np.ndarray  # (N,) int8 workers.buried states
     crease: np.ndarray  # (N,) int8 crease flags (part of the kernels' VoxelSet; the sweeps do not read them)
 
@@ -42,7 +50,7 @@ def rows_sweep(read, n_chunks, chunk, method, inputs: SweepInputs):
     t = inputs
     vox = VoxelSet(t.ijk, t.nq, t.crease)
     dirs = DirectionWeights(t.offsets, t.wdir)
-    terms = SweepTerms(t.scale, t.emit, t.rho, t.background, t.buried)
+    terms = SweepTerms(t.scale, t.emit, t.rho, sky_table(t.background, len(t.offsets)), t.buried)
 
     def sweep(b):
         # Gauss-Seidel updates in place, but into a copy: callers keep the
@@ -71,6 +79,8 @@ def lines_sweep(reader, shards, pairs, heads, inputs: SweepInputs):
     t = inputs
     n, threads = len(t.nq), reader.threads
     weights = [pair_weights(pairs, p0, p1, t.offsets, t.wdir) for p0, p1 in shards]
+    table = sky_table(t.background, len(t.offsets))
+    skies = [pair_sky(pairs, p0, p1, table) for p0, p1 in shards]
     pps = max((p1 - p0 for p0, p1 in shards), default=0)
     acc = np.zeros((threads, n, 3))
     own = np.zeros((threads, n))  # weight of the lines of buried voxels that see the voxel itself
@@ -87,7 +97,7 @@ def lines_sweep(reader, shards, pairs, heads, inputs: SweepInputs):
         def visit(th, i, s, rows):
             _, k, n_k = reader.work[i]
             head = heads[s, k]
-            gather_chunk(Chunk(rows, n_k, int(head[0]), int(head[1])), weights[s], vox, b, t.background, t.buried,
+            gather_chunk(Chunk(rows, n_k, int(head[0]), int(head[1])), weights[s], vox, b, skies[s], t.buried,
                          Gathered(acc[th], own[th]), RowScratch(wbufs[th], ibufs[th]))
 
         reader.run(visit)
