@@ -231,6 +231,27 @@ def plan(config, workers, as_json):
 
 
 @main.command()
+@click.argument("config", type=click.Path(dir_okay=False, exists=True))
+@_fail_cleanly
+def validate(config):
+    """Check a config and every mesh and points file it names, without running anything; exit 2 on a problem."""
+    from pipeline.config import load_config
+    from pipeline.scene import load_scene
+    from pipeline.stages.sensors import read_points
+
+    cfg = load_config(config)
+    scene = load_scene(cfg)
+    for spec in cfg.sensors:
+        if spec.points is not None:
+            read_points(spec.points)
+    lo, hi = scene.bounds()
+    click.echo(f"config     {Path(config).resolve()}: valid")
+    click.echo(f"scene      {len(cfg.objects)} objects, {len(scene.triangles)} triangles, {len(scene.materials)} "
+               f"materials; bounds {lo.tolist()} .. {hi.tolist()}")
+    click.echo(f"outputs    {len(cfg.cameras)} cameras, {len(cfg.sensors)} sensor sets, sky {cfg.scene.sky}")
+
+
+@main.command()
 @click.argument("job_dir", type=click.Path(file_okay=False, exists=True))
 def verify(job_dir):
     """Check every chunk (crc32c), shard manifest and checkpoint of a job; exit 1 if anything is damaged.

@@ -20,8 +20,10 @@ import contextlib
 import logging
 import os
 import socket
+import sys
 import time
 import warnings
+from pathlib import Path
 
 import dask
 from distributed import Client, LocalCluster
@@ -228,11 +230,41 @@ def completed(client, futures, *, worker_wait: float = 60.0, resume_hint: str = 
                             f"([cluster] worker_wait); {len(pending)} shards not traced{hint}")
 
 
+def refuse_unguarded_script():
+    """Raise UserError before starting a LocalCluster from a script whose job is not under a ``__main__`` guard.
+
+    dask starts each worker process by importing the script that started the
+    cluster, as ``__mp_main__``: a script that calls ``pipeline.run`` at its
+    top level would run the job again in every worker, and the workers would
+    never come up.  In such a worker the call is refused at once; in the
+    script itself, when its source has no ``if __name__ == "__main__":``.
+    """
+    import multiprocessing
+
+    from pipeline.errors import UserError
+
+    main = sys.modules.get("__main__")
+    path = getattr(main, "__file__", None)
+    hint = ("dask starts its worker processes by importing the script that started the cluster: put the job "
+            'under `if __name__ == "__main__":`')
+    if multiprocessing.parent_process() is not None and getattr(main, "__name__", "") == "__mp_main__":
+        raise UserError(f"{path}: a dask worker process importing this script reached pipeline.run: {hint}")
+    if not path or not str(path).endswith(".py") or getattr(main, "__spec__", None) is not None:
+        return  # python -c, an interactive session or a notebook, python -m: nothing is imported again
+    try:
+        source = Path(path).read_text(errors="replace")
+    except OSError:
+        return
+    if "__main__" not in source:
+        raise UserError(f"{path}: starts a LocalCluster with no __main__ guard; {hint}")
+
+
 @contextlib.contextmanager
 def local_cluster(workers: int = 0):
     """Yield the project's LocalCluster (closed on exit): ``workers`` processes (0: one per core),
     one dask thread and one numba thread each."""
     check_workers(workers, "workers")
+    refuse_unguarded_script()
     n = workers or default_workers()
     env = {"NUMBA_NUM_THREADS": "1", "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1"}
     with dask.config.set(

@@ -19,7 +19,7 @@ import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from pipeline.cluster import check_workers, open_client, security_for
+from pipeline.cluster import check_workers, open_client, refuse_unguarded_script, security_for
 from pipeline.config import JobConfig, dump_config, load_config
 from pipeline.errors import directory_error, disk_full, is_disk_full, user_message
 from pipeline.progress import say
@@ -74,6 +74,8 @@ def run(config: JobConfig | str | Path, out, *, scheduler: str | None = None, wo
     if not isinstance(config, JobConfig):
         config = load_config(config)
     check_workers(workers)
+    if not (scheduler or config.cluster.scheduler):
+        refuse_unguarded_script()  # before any work: the LocalCluster's workers would never start
     job = JobDir(out)
     scene = _check_size(config, job, scheduler, workers) if not force else None
     _prepare_job_dir(job.root)

@@ -79,6 +79,8 @@ COMPILE_GROUPS = {
     "test_propagate.py": "propagate",
     "test_lines.py": "walk",
     "test_seams.py": "elements",  # the surface elements' kernels compile once
+    "test_outputs.py": "elements",  # its jobs trace surface elements; the sensors' kernels compile once
+    "test_sky.py": "elements",
 }
 _FIRST = "parallel_lines"
 # the first test of that group: a quick one that compiles trace_pairs, so the
