@@ -69,10 +69,10 @@ def cube_row(tmp, res, radius, method, elements):
     adj = np.array([f[i, j] for i in range(6) for j in range(6) if i // 2 != j // 2]) / lighting.CUBE_ADJACENT - 1
     af = z["area"][inner, None] * f
     rec = np.abs(af - af.T).max() / af.max()
-    rows = np.abs(z["F"][inner].sum(axis=1) - 1).max()
+    turned = 100 * z["turned_back"][inner].max()
     return (f"| {res} | {radius:g} | {_model(method, elements)} | {100 * opp.min():+.2f} .. {100 * opp.max():+.2f} | "
             f"{100 * adj.min():+.2f} .. {100 * adj.max():+.2f} | {100 * z['F'][inner][:, -1].max():.2f} | "
-            f"{rows:.1e} | {100 * rec:.2f} | {np.abs(r.energy['imbalance']).max():.2e} | {seconds:.1f} |")
+            f"{turned:.2g} | {100 * rec:.2f} | {np.abs(r.energy['imbalance']).max():.2e} | {seconds:.1f} |")
 
 
 @click.command()
@@ -101,10 +101,10 @@ def main(write):
         say("### Unit cube view factors")
         say()
         say("Opposite and adjacent faces against 0.199825 and 0.200044, % (range over the pairs); the inner "
-            "faces' largest sky view factor, %; the largest |row sum - 1|; the largest |A_i F_ij - A_j F_ji| "
-            "over the largest A F, %.")
+            "faces' largest sky view factor, %; the largest share of a face's lines that met neither a face nor "
+            "the sky (turned back, or lost), %; the largest |A_i F_ij - A_j F_ji| over the largest A F, %.")
         say()
-        say("| resolution | R | model | opposite % | adjacent % | sky % | row sums | reciprocity % | "
+        say("| resolution | R | model | opposite % | adjacent % | sky % | turned back % | reciprocity % | "
             "imbalance | job s |")
         say("|---|---|---|---|---|---|---|---|---|---|")
         for res, radius in ((24, 12), (32, 20)):

@@ -439,6 +439,22 @@ class _Reader:
         # the key as TOML writes it: a crafted key (a newline, a quote) stays one line
         raise ConfigError(f"{self.source}: {self.where} {tomlwrite.key(key)}: {message}")
 
+    def existing_file(self, key, value):
+        """``value`` (a path, relative to the config file) as an absolute path to a file; fail naming ``key``."""
+        path = Path(value)
+        path = path if path.is_absolute() else self.source.parent / path
+        if not path.is_file():
+            self.fail(key, f"file not found: {path}")
+        return path.resolve()
+
+    def file_stem_name(self, key, name, taken, what):
+        """Fail naming ``key`` unless ``name`` is a plain file stem, distinct without case from ``taken``."""
+        problem = file_stem_problem(name)
+        if problem:
+            self.fail(key, problem)
+        if any(_same_file_name(t, name) for t in taken):
+            self.fail(key, f"duplicate {what} name {name!r} (names are file names, told apart without case)")
+
     def read(self, key, default=_DECLARED):
         """The value of a declared key, checked against its kind and bounds.
 
@@ -557,10 +573,7 @@ def parse_config(raw: dict, source: Path) -> JobConfig:
     objects = []
     for n, table in enumerate(objs_raw):
         r = _Reader(source, "[[objects]]", table, where=f"[[objects]] #{n + 1}")
-        mesh = Path(r.read("mesh"))
-        mesh = mesh if mesh.is_absolute() else (source.parent / mesh)
-        if not mesh.is_file():
-            r.fail("mesh", f"file not found: {mesh}")
+        mesh = r.existing_file("mesh", r.read("mesh"))
         material = r.read("material")
         if material is not None and material not in materials:
             r.fail("material", f"no [materials.{tomlwrite.key(material)}] table "
@@ -569,7 +582,7 @@ def parse_config(raw: dict, source: Path) -> JobConfig:
         if name is not None and not str(name).strip():
             r.fail("name", "must not be empty")
         r.done()
-        objects.append(ObjectSpec(mesh=mesh.resolve(), material=material, name=name))
+        objects.append(ObjectSpec(mesh=mesh, material=material, name=name))
     unused = sorted(set(materials) - {o.material for o in objects})
     if unused:
         # a table no object names changes nothing: MTL materials are not overridden by name
@@ -652,11 +665,7 @@ def parse_config(raw: dict, source: Path) -> JobConfig:
         cross = (fwd[1] * cam.up[2] - fwd[2] * cam.up[1], fwd[2] * cam.up[0] - fwd[0] * cam.up[2], fwd[0] * cam.up[1] - fwd[1] * cam.up[0])
         if math.hypot(*cross) == 0.0:
             r.fail("up", "must not be parallel to the viewing direction")
-        problem = file_stem_problem(cam.name)
-        if problem:
-            r.fail("name", problem)
-        if any(_same_file_name(c.name, cam.name) for c in cameras):
-            r.fail("name", f"duplicate camera name {cam.name!r} (names are image file names, told apart without case)")
+        r.file_stem_name("name", cam.name, [c.name for c in cameras], "camera")
         r.done()
         cameras.append(cam)
 
@@ -667,11 +676,7 @@ def parse_config(raw: dict, source: Path) -> JobConfig:
     for n, table in enumerate(sens_raw):
         r = _Reader(source, "[[sensors]]", table, where=f"[[sensors]] #{n + 1}")
         points = r.read("points")
-        if points is not None:
-            points = Path(points) if Path(points).is_absolute() else source.parent / points
-            if not points.is_file():
-                r.fail("points", f"file not found: {points}")
-            points = points.resolve()
+        points = None if points is None else r.existing_file("points", points)
         sensor = SensorSpec(name=r.read("name", f"sensors{n}"), points=points, axis=r.read("axis"),
                             height=r.read("height"), spacing=r.read("spacing"), margin=r.read("margin"),
                             rays=r.read("rays"))
@@ -680,11 +685,7 @@ def parse_config(raw: dict, source: Path) -> JobConfig:
                    "a grid of sensors needs both height and spacing (or give a points file)")
         if points is not None and (sensor.height is not None or sensor.spacing is not None):
             r.fail("points", "a points file and a grid (height, spacing) exclude each other")
-        problem = file_stem_problem(sensor.name)
-        if problem:
-            r.fail("name", problem)
-        if any(_same_file_name(x.name, sensor.name) for x in sensors):
-            r.fail("name", f"duplicate sensor set name {sensor.name!r}")
+        r.file_stem_name("name", sensor.name, [x.name for x in sensors], "sensor set")
         r.done()
         sensors.append(sensor)
 
@@ -692,12 +693,7 @@ def parse_config(raw: dict, source: Path) -> JobConfig:
     tls = {}
     for key in ("tls_ca_file", "tls_cert", "tls_key"):
         value = r.read(key)
-        if value is not None:
-            value = Path(value) if Path(value).is_absolute() else source.parent / value
-            if not value.is_file():
-                r.fail(key, f"file not found: {value}")
-            value = value.resolve()
-        tls[key] = value
+        tls[key] = None if value is None else r.existing_file(key, value)
     cluster = ClusterSpec(workers=r.read("workers"), scheduler=r.read("scheduler"),
                           connect_timeout=r.read("connect_timeout"), worker_wait=r.read("worker_wait"), **tls)
     r.done()

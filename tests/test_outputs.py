@@ -122,13 +122,14 @@ def test_view_factors_aggregate_by_area_and_close():
     own = 1.0 - f.sum(axis=1) - sky  # the lines the buried rule turns back
     g = Groups(np.array([0, 0, 1]), np.array([0, 0]), np.array([0, 1]), np.array([True, True]))
     area = np.array([1.0, 3.0, 2.0])
-    F, a = view_factors(lambda x: f @ x + sky[:, None], g, area, sky, np.ones(3, bool))
+    F, a, turned = view_factors(lambda x: f @ x + sky[:, None], g, area, sky, np.ones(3, bool))
     assert np.allclose(a, [4.0, 2.0])
     to1 = (1.0 * (f[0, 0] + f[0, 1] + own[0]) + 3.0 * (f[1, 0] + f[1, 1] + own[1])) / 4.0
     assert F[0, 0] == pytest.approx(to1)
     assert F[1, 0] == pytest.approx(f[2, 0] + f[2, 1])
     assert F[1, 2] == pytest.approx(sky[2])
     assert np.allclose(F.sum(axis=1), 1.0)
+    assert np.allclose(turned, [(1.0 * own[0] + 3.0 * own[1]) / 4.0, own[2]])
 
 
 def test_sensor_grid_cells_and_points_file(tmp_path):
@@ -198,7 +199,7 @@ def test_sensor_points_match_the_exact_irradiance_of_a_light(light_job):
 @slow
 def test_surface_elements_light_radiates_its_mesh_power(tmp_path):
     # the light's corners are pixel centres (h = 0.5): each is a quarter of a pixel of light
-    # (python -m bench.outputs measures its sensors too: within 2.2% of the exact irradiance)
+    # (python -m bench.outputs measures its sensors against the exact irradiance)
     from pipeline.stages.voxelize import voxelize_stage
     from pipeline.stores import JobDir
     from workers.emission import voxel_area
@@ -280,7 +281,7 @@ def cube_job(tmp_path_factory):
     z = np.load(result.job_dir / "view_factors.npz")
     labels = list(z["labels"])
     inner = [labels.index(f"face{i}/grey") for i in range(6)]
-    return z["F"], z["area"], inner, result.job_dir
+    return z["F"], z["area"], inner, result.job_dir, z["turned_back"]
 
 
 def _cube_errors(F, inner):
@@ -292,22 +293,24 @@ def _cube_errors(F, inner):
 
 @slow
 def test_unit_cube_view_factors(cube_job):
-    F, area, inner, job_dir = cube_job
+    F, area, inner, job_dir, turned = cube_job
     assert "<svg" in (job_dir / "report.html").read_text()  # the sweeps' convergence, drawn
     opposite, adjacent = _cube_errors(F, inner)
     # the walk's surface elements at 24 voxels a side, R = 12
     assert np.abs(opposite).max() < 0.04 and np.abs(adjacent).max() < 0.02, (opposite, adjacent)
     assert np.allclose(F[inner].sum(axis=1), 1.0, atol=1e-9)
+    # no line of a face is turned back or lost: every one meets a face or the sky
+    assert np.all(turned[inner] < 1e-9)
     assert np.all(F[inner][:, -1] < 1e-3)  # the inner faces see no sky
     af = area[inner, None] * F[np.ix_(inner, inner)]
     assert np.abs(af - af.T).max() / af.max() < 0.02  # reciprocity
 
 
 @slow
-@pytest.mark.xfail(strict=True, reason="opposite faces come out 3% low: a face's voxel layer stops lines "
-                                       "that pass beside it (issue 22, sub-voxel occlusion)")
+@pytest.mark.xfail(strict=True, reason="opposite faces come out a few percent low: a face's voxel layer "
+                                       "stops lines that pass beside it (issue 22, sub-voxel occlusion)")
 def test_unit_cube_view_factors_within_one_percent(cube_job):
-    F, _, inner, _ = cube_job
+    F, _, inner, _, _ = cube_job
     opposite, adjacent = _cube_errors(F, inner)
     assert np.abs(opposite).max() < 0.01 and np.abs(adjacent).max() < 0.01
 

@@ -224,6 +224,13 @@ def _facing(first, count, normals, anchor, cell, o, d):
 
 
 @kernel(inline="always")
+def _anchor_point(cell, anchor, f):
+    # element f's anchor in grid coordinates: 1/ANCHOR_SCALE voxel from the centre of its voxel ``cell``
+    return (cell[0] + 0.5 + anchor[f, 0] / ANCHOR_SCALE, cell[1] + 0.5 + anchor[f, 1] / ANCHOR_SCALE,
+            cell[2] + 0.5 + anchor[f, 2] / ANCHOR_SCALE)
+
+
+@kernel(inline="always")
 def _front_facing(first, count, normals, anchor, cell, o, d):
     # the first along the ray of the voxel's elements that face it with the
     # ray's origin o in front of their plane; -1 if none does
@@ -233,9 +240,7 @@ def _front_facing(first, count, normals, anchor, cell, o, d):
         dn = d[0] * normals[f, 0] + d[1] * normals[f, 1] + d[2] * normals[f, 2]
         if dn >= 0.0:
             continue
-        a0 = cell[0] + 0.5 + anchor[f, 0] / ANCHOR_SCALE
-        a1 = cell[1] + 0.5 + anchor[f, 1] / ANCHOR_SCALE
-        a2 = cell[2] + 0.5 + anchor[f, 2] / ANCHOR_SCALE
+        a0, a1, a2 = _anchor_point(cell, anchor, f)
         if (o[0] - a0) * normals[f, 0] + (o[1] - a1) * normals[f, 1] + (o[2] - a2) * normals[f, 2] <= 0.0:
             continue
         t = d[0] * a0 + d[1] * a1 + d[2] * a2
@@ -450,9 +455,7 @@ def _crossing(first, count, normals, anchor, cell, p, d):
         dn = d[0] * normals[f, 0] + d[1] * normals[f, 1] + d[2] * normals[f, 2]
         if dn == 0.0:
             continue
-        a0 = cell[0] + 0.5 + anchor[f, 0] / ANCHOR_SCALE
-        a1 = cell[1] + 0.5 + anchor[f, 1] / ANCHOR_SCALE
-        a2 = cell[2] + 0.5 + anchor[f, 2] / ANCHOR_SCALE
+        a0, a1, a2 = _anchor_point(cell, anchor, f)
         ahead = (a0 - p[0]) * normals[f, 0] + (a1 - p[1]) * normals[f, 1] + (a2 - p[2]) * normals[f, 2]
         t = ahead / dn
         if not t > 0.0:

@@ -155,11 +155,13 @@ def view_factors(gather, g: Groups, area, sky, counted):
 
     Returns
     -------
-    ``F[i, j] = sum_{e in i} A_e F_ej / A_i`` over the counted elements, the
-    last column the sky view factor, and ``A`` the counted area of each group.
-    The lines the buried rule turns back to their element (``workers.buried``)
-    count towards the element's own group, so every row sums to 1 up to
-    rounding.
+    ``(F, A, turned)``: ``F[i, j] = sum_{e in i} A_e F_ej / A_i`` over the
+    counted elements, the last column the sky view factor; ``A`` the counted
+    area of each group; ``turned`` (G,) the area-weighted share of the
+    groups' lines that met neither an element nor the sky: those the buried
+    rule turns back to their element (``workers.buried``), which ``F`` counts
+    towards the element's own group (so every row sums to 1), and any line
+    the store lost.
     """
     n, n_g = len(area), g.count
     w = np.where(counted, area, 0.0)
@@ -178,4 +180,6 @@ def view_factors(gather, g: Groups, area, sky, counted):
     af[np.arange(n_g), np.arange(n_g)] += np.bincount(g.index, weights=w * own, minlength=n_g)
     af[:, n_g] = np.bincount(g.index, weights=w * sky, minlength=n_g)
     a = np.bincount(g.index, weights=w, minlength=n_g)
-    return af / np.where(a > 0, a, 1.0)[:, None], a
+    safe = np.where(a > 0, a, 1.0)
+    turned = np.bincount(g.index, weights=w * own, minlength=n_g) / safe
+    return af / safe[:, None], a, turned

@@ -22,7 +22,7 @@ import time
 import numpy as np
 
 from pipeline.progress import say
-from pipeline.stages.propagation import Radiosity, gather_inputs, gather_sweep
+from pipeline.stages.propagation import Radiosity, gather_inputs, gather_sweep, reflectance
 from pipeline.stages.visibility import Visibility
 from pipeline.stages.voxelize import Voxels
 from pipeline.stores import JobDir, atomic_write_bytes, atomic_write_json
@@ -38,10 +38,8 @@ VIEW_FACTORS = "view_factors"
 def element_state(vox: Voxels, vis: Visibility, rad: Radiosity) -> ElementState:
     """The elements' areas and solved values, with the reflectance the propagation used."""
     n = vox.n
-    rho = vox.reflectance[vox.material] if n else np.zeros((0, 3))
-    if vis.unseen is not None:
-        rho = np.where(vis.unseen[:, None], 0.0, rho)
-    emit = vox.exitance[vox.material] * vox.emission_weight[:, None] if n else np.zeros((0, 3))
+    rho = reflectance(vox, vis)
+    emit = vox.emitted
     column = voxel_area(vox.normal) * vox.grid.h**2 if n else np.zeros(0)
     # an element's piece of surface; one a voxel, the column it stands for (workers.results)
     area = vox.area * vox.grid.h**2 if vox.elements else column
@@ -82,26 +80,27 @@ def write_view_factors(config, job, vox, vis, rad, state, g, names, verbose=True
     """view_factors.csv (long form, one row per pair with F > 0) and view_factors.npz; returns (F, A)."""
     t0 = time.perf_counter()
     gather = gather_sweep(job, vox, vis, gather_inputs(vox, vis, config))
-    f, a = view_factors(gather, g, state.area, rad.sky, state.counted)
+    f, a, turned = view_factors(gather, g, state.area, rad.sky, state.counted)
     labels = [f"{o}/{m}" + ("" if side == "front" else ":back") for o, m, side in names] + ["sky"]
     closure = f.sum(axis=1)
     af = a[:, None] * f[:, :-1]
     reciprocity = np.abs(af - af.T) / np.maximum(np.maximum(af, af.T), 1e-300)
     out = io.StringIO()
     w = csv.writer(out, lineterminator="\n")
-    w.writerow(["from", "to", "F", "area_from", "reciprocity_error", "row_sum"])
+    w.writerow(["from", "to", "F", "area_from", "reciprocity_error", "row_sum", "turned_back"])
     for i in range(g.count):
         for j in range(g.count + 1):
             if f[i, j] > 0:
                 rec = float(reciprocity[i, j]) if j < g.count else ""
                 w.writerow([labels[i], labels[j], f"{f[i, j]:.6g}", f"{a[i]:.6g}",
-                            rec if rec == "" else f"{rec:.3g}", f"{closure[i]:.6g}"])
+                            rec if rec == "" else f"{rec:.3g}", f"{closure[i]:.6g}", f"{turned[i]:.3g}"])
     atomic_write_bytes(job.root / f"{VIEW_FACTORS}.csv", out.getvalue().encode())
     buf = io.BytesIO()
-    np.savez(buf, F=f, area=a, labels=np.array(labels), row_sum=closure)
+    np.savez(buf, F=f, area=a, labels=np.array(labels), row_sum=closure, turned_back=turned)
     atomic_write_bytes(job.root / f"{VIEW_FACTORS}.npz", buf.getvalue())
-    say(f"outputs      view factors of {g.count} surfaces -> {VIEW_FACTORS}.csv / .npz: rows sum to 1 within "
-        f"{float(np.max(np.abs(closure - 1))) if g.count else 0:.1e}, {time.perf_counter() - t0:.1f}s", verbose)
+    say(f"outputs      view factors of {g.count} surfaces -> {VIEW_FACTORS}.csv / .npz: at most "
+        f"{100 * float(turned.max()) if g.count else 0:.2g}% of a surface's lines turned back to it (counted as "
+        f"its own), {time.perf_counter() - t0:.1f}s", verbose)
     return f, a
 
 

@@ -92,14 +92,19 @@ def propagation_key(vox: Voxels, vis: Visibility, config: JobConfig, shot: np.nd
     )
 
 
+def reflectance(vox: Voxels, vis: Visibility) -> np.ndarray:
+    """``(N, 3)`` the reflectance the propagation solves with: the materials', 0 for the elements no camera
+    or element sees (what they reflect reaches nothing)."""
+    rho = vox.reflectance[vox.material] if vox.n else np.zeros((0, 3))
+    return rho if vis.unseen is None else np.where(vis.unseen[:, None], 0.0, rho)
+
+
 def propagation_stage(config: JobConfig, job: JobDir, vox: Voxels, vis: Visibility, verbose=True) -> Radiosity:
     """Iterate B = E + rho * sum w B(I), streaming the visibility store in write order every sweep."""
     p = config.propagation
     n = vox.n
-    emit = vox.exitance[vox.material] * vox.emission_weight[:, None] if n else np.zeros((0, 3))
-    rho = vox.reflectance[vox.material] if n else np.zeros((0, 3))
-    if vis.unseen is not None:
-        rho = np.where(vis.unseen[:, None], 0.0, rho)  # what they reflect reaches nothing
+    emit = vox.emitted
+    rho = reflectance(vox, vis)
     jit.set_threads(os.cpu_count())
     solid = direction_solid_angles(vis.offsets, vis.solid_angle, p.direction_weights)
     scale, sums = weight_scales(vox.nq, vis.offsets, solid, p.normalize_weights)
@@ -198,13 +203,16 @@ def irradiance(unit, real, g, emit, emit_shot, rho, received):
     n = len(g)
     if n == 0:
         return np.zeros((0, 3)), np.zeros(0), np.zeros((0, 3))
-    sky = unit(np.zeros((n, 3)))[:, 0]
+    # one sweep, two answers, the channels being independent: of 0 the share of
+    # the lines that leave the grid, of 1 also of those that meet an element
+    # (1 less the weight of the lines turned back to the element)
+    shares = unit(np.stack([np.zeros(n), np.ones(n), np.zeros(n)], axis=1))
+    sky, seen = shares[:, 0], shares[:, 1]
     sky_in = real(np.zeros((n, 3))) if real is not None else np.zeros((n, 3))
     b = g + emit_shot
     h = np.where(rho > 0, (b - emit) / np.where(rho > 0, rho, 1.0), 0.0)
     black = ~(rho > 0)
     if black.any():
-        seen = unit(np.ones((n, 3)))[:, 0]  # 1 less the weight of the lines turned back to the element
         direct = real(g) if real is not None else unit(g) - sky[:, None]
         explicit = direct + received + (1.0 - seen)[:, None] * b
         h = np.where(black, explicit, h)

@@ -89,6 +89,13 @@ class Voxels:
         return int(self.ijk.shape[0])
 
     @property
+    def emitted(self):
+        """``(N, 3) float64`` W/m^2 each element's emitted exitance: its material's E times its emission weight."""
+        if not self.n:
+            return np.zeros((0, 3))
+        return self.exitance[self.material] * self.emission_weight[:, None]
+
+    @property
     def voxels(self):
         """V, the number of voxels."""
         return int(np.count_nonzero(self.count))
@@ -120,12 +127,14 @@ def voxelize_stage(config: JobConfig, job: JobDir, verbose=True, scene=None) -> 
             f"grid {grid.dims[0]}x{grid.dims[1]}x{grid.dims[2]}, voxel {grid.h:.4g} world units, octree "
             f"{len(vox.children)} nodes", verbose)
         return vox
-    ijk, normal, material, centred, spread, covered, share, samples = voxelize(
-        tri_grid, scene.corner_normals, scene.triangle_material, priority, np.array(grid.dims), with_centred=True,
-        with_samples=True,
-    )
-    obj = voxel_objects(samples, scene.triangle_object, scene.triangle_material, material)
-    del samples
+    # the samples are kept only where a voxel's object must be chosen among several
+    several = n_obj > 1
+    out = voxelize(tri_grid, scene.corner_normals, scene.triangle_material, priority, np.array(grid.dims),
+                   with_centred=True, with_samples=several)
+    ijk, normal, material, centred, spread, covered, share = out[:7]
+    obj = (voxel_objects(out[7], scene.triangle_object, scene.triangle_material, material) if several
+           else np.zeros(len(ijk), np.int32))
+    del out
     # a crease voxel (box edge or corner) averages faces more than 18 degrees apart
     crease = crease_flags(spread)
     _warn_thin_surfaces(config, thin_counts(spread, material, len(names)), names)
