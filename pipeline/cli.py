@@ -209,6 +209,8 @@ def status(job_dir, as_json):
         click.echo(f"shards     {info.get('shards_done', 0)}/{info['shards_total']} visibility shards done")
     if "iteration" in info:
         click.echo(f"residual   {info['residual']:.3e} after sweep {info['iteration']} (error bound {info['error_bound']:.3e})")
+    for name, s in info.get("scenarios", {}).items():
+        click.echo(f"scenario   {name}: {'finished' if s.get('finished') else s.get('stage', 'not started')}")
     if "updated" in info:
         click.echo(f"updated    {time.ctime(info['updated'])}")
 
@@ -237,10 +239,14 @@ def validate(config):
     """Check a config and every mesh and points file it names, without running anything; exit 2 on a problem."""
     from pipeline.config import load_config
     from pipeline.scene import load_scene
+    import numpy as np
+
+    from pipeline.scenarios import check_scenarios
     from pipeline.stages.sensors import read_points
 
     cfg = load_config(config)
     scene = load_scene(cfg)
+    check_scenarios(cfg, [m.name for m in scene.materials], np.array([m.exitance for m in scene.materials]))
     for spec in cfg.sensors:
         if spec.points is not None:
             read_points(spec.points)
@@ -248,7 +254,8 @@ def validate(config):
     click.echo(f"config     {Path(config).resolve()}: valid")
     click.echo(f"scene      {len(cfg.objects)} objects, {len(scene.triangles)} triangles, {len(scene.materials)} "
                f"materials; bounds {lo.tolist()} .. {hi.tolist()}")
-    click.echo(f"outputs    {len(cfg.cameras)} cameras, {len(cfg.sensors)} sensor sets, sky {cfg.scene.sky}")
+    click.echo(f"outputs    {len(cfg.cameras)} cameras, {len(cfg.sensors)} sensor sets, sky {cfg.scene.sky}, "
+               f"{len(cfg.scenarios)} scenarios")
 
 
 @main.command()

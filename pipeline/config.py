@@ -179,6 +179,33 @@ class ClusterSpec:
 
 
 @dataclass(frozen=True)
+class MaterialChange:
+    """A scenario's change to one material of the scene, by its name (a ``[materials.NAME]`` table's, or
+    ``meshstem:mtlname`` for a mesh's own); None keeps the job's value.
+
+    reflectance : (3,) RGB in [0, 1) or None; exitance : (3,) RGB >= 0 W/m^2 or None.
+    """
+
+    name: str
+    reflectance: tuple[float, float, float] | None = None
+    exitance: tuple[float, float, float] | None = None
+
+
+@dataclass(frozen=True)
+class ScenarioSpec:
+    """A lighting scenario (``pipeline.scenarios``): the job's scene solved again on its visibility store
+    with other materials, lights or sky, into ``JOBDIR/scenarios/NAME/``.
+
+    name : the folder's name, a plain file stem; materials : the changed materials;
+    scene : a whole ``[scene]`` (sky, background) in place of the job's, or None to keep it.
+    """
+
+    name: str
+    materials: tuple[MaterialChange, ...] = ()
+    scene: SceneSpec | None = None
+
+
+@dataclass(frozen=True)
 class JobConfig:
     source: Path
     objects: tuple[ObjectSpec, ...]
@@ -190,6 +217,7 @@ class JobConfig:
     cameras: tuple[CameraSpec, ...] = ()
     cluster: ClusterSpec = ClusterSpec()
     sensors: tuple[SensorSpec, ...] = ()
+    scenarios: tuple[ScenarioSpec, ...] = ()
 
     def replace(self, **changes) -> "JobConfig":
         return dataclasses.replace(self, **changes)
@@ -236,6 +264,24 @@ class Key:
 
 _V, _P, _C = VisibilitySpec, PropagationSpec, CameraSpec
 
+KEYS_SCENE: tuple[Key, ...] = (
+    Key("[scene]", "background", "vector", SceneSpec.background,
+        "exitance in W/m^2 seen by the lines that leave the grid (an open sky)", lo=0.0),
+    Key("[scene]", "sky", "string", SceneSpec.sky,
+        "`uniform`: the background in every direction; `cie-overcast`: the CIE standard overcast sky "
+        "(radiance L_z (1 + 2 sin γ) / 3 at altitude γ) above the horizon and a ground below it "
+        "(docs/outputs.md)", choices=("uniform", "cie-overcast")),
+    Key("[scene]", "zenith", "vector", None,
+        "the overcast sky's zenith radiance L_z, RGB W/(m² sr); or give `horizontal`", lo=0.0),
+    Key("[scene]", "horizontal", "vector", None,
+        "the overcast sky's horizontal irradiance E_h = 7π/9 L_z on an unobstructed plane, RGB W/m²; "
+        "or give `zenith`", lo=0.0),
+    Key("[scene]", "ground", "number", SceneSpec.ground,
+        "the ground's reflectance below the horizon of an overcast sky: it shows ground × E_h", lo=0.0, hi=1.0),
+    Key("[scene]", "up", "vector", SceneSpec.up, "the world's up, for the sky's altitude; not zero"),
+)
+"""The keys of ``[scene]``, which ``[scenarios.scene]`` repeats."""
+
 KEYS: tuple[Key, ...] = (
     Key("[[objects]]", "mesh", "path", REQUIRED,
         "a mesh file trimesh loads: OBJ (+MTL), PLY, STL, glTF/GLB, relative to the config file; "
@@ -252,20 +298,7 @@ KEYS: tuple[Key, ...] = (
         lo=0.0, hi=1.0, hi_open=True),
     Key("[materials.NAME]", "exitance", "vector", MaterialSpec.exitance,
         "RGB exitance E in W/m^2, the paper's E (emitted radiance is E/pi)", lo=0.0),
-    Key("[scene]", "background", "vector", SceneSpec.background,
-        "exitance in W/m^2 seen by the lines that leave the grid (an open sky)", lo=0.0),
-    Key("[scene]", "sky", "string", SceneSpec.sky,
-        "`uniform`: the background in every direction; `cie-overcast`: the CIE standard overcast sky "
-        "(radiance L_z (1 + 2 sin γ) / 3 at altitude γ) above the horizon and a ground below it "
-        "(docs/outputs.md)", choices=("uniform", "cie-overcast")),
-    Key("[scene]", "zenith", "vector", None,
-        "the overcast sky's zenith radiance L_z, RGB W/(m² sr); or give `horizontal`", lo=0.0),
-    Key("[scene]", "horizontal", "vector", None,
-        "the overcast sky's horizontal irradiance E_h = 7π/9 L_z on an unobstructed plane, RGB W/m²; "
-        "or give `zenith`", lo=0.0),
-    Key("[scene]", "ground", "number", SceneSpec.ground,
-        "the ground's reflectance below the horizon of an overcast sky: it shows ground × E_h", lo=0.0, hi=1.0),
-    Key("[scene]", "up", "vector", SceneSpec.up, "the world's up, for the sky's altitude; not zero"),
+    *KEYS_SCENE,
     Key("[voxelization]", "resolution", "integer", VoxelizationSpec.resolution,
         "voxels along the longest side of the scene bounds: the voxel size is h = longest side / resolution",
         lo=4, hi=4096),
@@ -331,6 +364,20 @@ KEYS: tuple[Key, ...] = (
         "a grid keeps this far inside the scene's bounds on its plane, world units", lo=0.0),
     Key("[[sensors]]", "rays", "integer", SensorSpec.rays,
         "rays each sensor gathers along (cosine-distributed over its hemisphere)", lo=16, hi=1 << 20),
+    Key("[[scenarios]]", "name", "string", REQUIRED,
+        "the scenario's folder `scenarios/NAME/`, where its results go: a plain file stem; a scenario is "
+        "the job's scene solved again on its visibility store, with the materials of its "
+        "`[scenarios.materials.NAME]` tables and the sky of its `[scenarios.scene]` (docs/outputs.md)"),
+    Key("[scenarios.materials.NAME]", "reflectance", "vector", None,
+        "the material's reflectance in this scenario; unset keeps the job's. NAME is a `[materials.NAME]` "
+        "table's or a mesh's own `meshstem:mtlname`", lo=0.0, hi=1.0, hi_open=True),
+    Key("[scenarios.materials.NAME]", "exitance", "vector", None,
+        "the material's exitance in this scenario, W/m^2; unset keeps the job's. Only a material that emits "
+        "in the job may (its surfaces were voxelized as a light's): to try a light off, give it its "
+        "exitance in `[materials]` and `[0, 0, 0]` here", lo=0.0),
+    *(dataclasses.replace(k, section="[scenarios.scene]", meaning=k.meaning + " (a `[scenarios.scene]` "
+      "table replaces `[scene]` as a whole: a key it leaves out takes its default, not the job's)")
+      for k in KEYS_SCENE),
     Key("[cluster]", "workers", "integer", ClusterSpec.workers,
         "LocalCluster worker processes; 0 is one per core", lo=0),
     Key("[cluster]", "scheduler", "string", ClusterSpec.scheduler,
@@ -428,12 +475,13 @@ class _Reader:
     errors (``"[[cameras]] #2"``, ``"[materials.grey]"``).
     """
 
-    def __init__(self, source: Path, section: str, table, where: str | None = None):
+    def __init__(self, source: Path, section: str, table, where: str | None = None, tables=()):
         where = where or section
         if not isinstance(table, dict):
             raise ConfigError(f"{source}: {where}: must be a table, got {table!r}")
         self.source, self.section, self.where, self.table = source, section, where, table
-        self.known = sorted(k.key for k in KEYS if k.section == section)
+        # ``tables``: the sub-tables the caller reads itself, named among the known keys
+        self.known = sorted([k.key for k in KEYS if k.section == section] + list(tables))
 
     def fail(self, key, message):
         # the key as TOML writes it: a crafted key (a newline, a quote) stays one line
@@ -592,19 +640,7 @@ def parse_config(raw: dict, source: Path) -> JobConfig:
             stacklevel=2,
         )
 
-    r = _Reader(source, "[scene]", raw.get("scene", {}))
-    scene = SceneSpec(background=r.read("background"), sky=r.read("sky"), zenith=r.read("zenith"),
-                      horizontal=r.read("horizontal"), ground=r.read("ground"), up=r.read("up"))
-    if math.hypot(*scene.up) == 0.0:
-        r.fail("up", "must not be zero")
-    if scene.sky == "cie-overcast":
-        if (scene.zenith is None) == (scene.horizontal is None):
-            r.fail("zenith", "an overcast sky needs exactly one of zenith and horizontal")
-        if any(scene.background):
-            r.fail("background", "an overcast sky replaces the background: leave it out")
-    elif scene.zenith is not None or scene.horizontal is not None:
-        r.fail("zenith" if scene.zenith is not None else "horizontal", 'only for sky = "cie-overcast"')
-    r.done()
+    scene = _scene(_Reader(source, "[scene]", raw.get("scene", {})))
 
     r = _Reader(source, "[voxelization]", raw.get("voxelization", {}))
     vox = VoxelizationSpec(resolution=r.read("resolution"), elements=r.read("elements"))
@@ -689,6 +725,8 @@ def parse_config(raw: dict, source: Path) -> JobConfig:
         r.done()
         sensors.append(sensor)
 
+    scenarios = _scenarios(source, raw.get("scenarios", []), materials)
+
     r = _Reader(source, "[cluster]", raw.get("cluster", {}))
     tls = {}
     for key in ("tls_ca_file", "tls_cert", "tls_key"):
@@ -709,7 +747,64 @@ def parse_config(raw: dict, source: Path) -> JobConfig:
         propagation=prop,
         cameras=tuple(cameras),
         cluster=cluster,
+        scenarios=scenarios,
     )
+
+
+def _scene(r: "_Reader") -> SceneSpec:
+    """A ``[scene]`` table (or a scenario's ``[scenarios.scene]``), checked."""
+    scene = SceneSpec(background=r.read("background"), sky=r.read("sky"), zenith=r.read("zenith"),
+                      horizontal=r.read("horizontal"), ground=r.read("ground"), up=r.read("up"))
+    if math.hypot(*scene.up) == 0.0:
+        r.fail("up", "must not be zero")
+    if scene.sky == "cie-overcast":
+        if (scene.zenith is None) == (scene.horizontal is None):
+            r.fail("zenith", "an overcast sky needs exactly one of zenith and horizontal")
+        if any(scene.background):
+            r.fail("background", "an overcast sky replaces the background: leave it out")
+    elif scene.zenith is not None or scene.horizontal is not None:
+        r.fail("zenith" if scene.zenith is not None else "horizontal", 'only for sky = "cie-overcast"')
+    r.done()
+    return scene
+
+
+def _scenarios(source: Path, raw, materials: dict) -> tuple[ScenarioSpec, ...]:
+    """The ``[[scenarios]]`` tables, checked as far as the config alone allows (names of a mesh's own
+    materials are checked against the scene by ``pipeline.scenarios.check_scenarios``)."""
+    if not isinstance(raw, list):
+        raise ConfigError(f"{source}: scenarios: must be an array of tables [[scenarios]]")
+    out = []
+    for n, table in enumerate(raw):
+        where = f"[[scenarios]] #{n + 1}"
+        if not isinstance(table, dict):
+            raise ConfigError(f"{source}: {where}: must be a table, got {table!r}")
+        r = _Reader(source, "[[scenarios]]", {k: v for k, v in table.items() if k not in ("materials", "scene")},
+                    where=where, tables=("materials", "scene"))
+        name = r.read("name")
+        r.file_stem_name("name", name, [x.name for x in out], "scenario")
+        r.done()
+        changes = []
+        mats = table.get("materials", {})
+        if not isinstance(mats, dict):
+            raise ConfigError(f"{source}: {where} materials: must be a table of [scenarios.materials.NAME] tables")
+        for mat, t in mats.items():
+            m = _Reader(source, "[scenarios.materials.NAME]", t,
+                        where=f"{where} [scenarios.materials.{tomlwrite.key(mat)}]")
+            change = MaterialChange(mat, reflectance=m.read("reflectance"), exitance=m.read("exitance"))
+            if change.reflectance is None and change.exitance is None:
+                m.fail("reflectance", "give reflectance or exitance (or both): a table that changes nothing")
+            base = materials.get(mat)
+            if base is not None and change.exitance is not None and any(change.exitance) and not any(base.exitance):
+                m.fail("exitance", f"[materials.{tomlwrite.key(mat)}] emits nothing in the job, so its surfaces were "
+                                   "not voxelized as a light's; give it its exitance there and [0, 0, 0] in the "
+                                   "scenarios that switch it off")
+            m.done()
+            changes.append(change)
+        scene = None
+        if "scene" in table:
+            scene = _scene(_Reader(source, "[scenarios.scene]", table["scene"], where=f"{where} [scenarios.scene]"))
+        out.append(ScenarioSpec(name=name, materials=tuple(changes), scene=scene))
+    return tuple(out)
 
 
 def config_document(config: JobConfig) -> dict:
@@ -731,10 +826,7 @@ def config_document(config: JobConfig) -> dict:
         ],
         "materials": {name: {"reflectance": vec(m.reflectance), "exitance": vec(m.exitance)}
                       for name, m in config.materials.items()},
-        "scene": {"background": vec(config.scene.background), "sky": config.scene.sky,
-                  "ground": float(config.scene.ground), "up": vec(config.scene.up),
-                  **{k: vec(getattr(config.scene, k)) for k in ("zenith", "horizontal")
-                     if getattr(config.scene, k) is not None}},
+        "scene": _scene_document(config.scene),
         "voxelization": {"resolution": config.voxelization.resolution, "elements": config.voxelization.elements},
         "visibility": {
             "radius": float(v.radius), "method": v.method, "shard_voxels": v.shard_voxels,
@@ -757,6 +849,13 @@ def config_document(config: JobConfig) -> dict:
                                  "margin": float(x.margin)}), "rays": x.rays}
             for x in config.sensors
         ],
+        "scenarios": [
+            {"name": x.name,
+             **({"materials": {m.name: {k: vec(getattr(m, k)) for k in ("reflectance", "exitance")
+                                        if getattr(m, k) is not None} for m in x.materials}} if x.materials else {}),
+             **({} if x.scene is None else {"scene": _scene_document(x.scene)})}
+            for x in config.scenarios
+        ],
         "cluster": {
             "workers": c.workers, "connect_timeout": float(c.connect_timeout), "worker_wait": float(c.worker_wait),
             **({} if c.scheduler is None else {"scheduler": c.scheduler}),
@@ -765,26 +864,33 @@ def config_document(config: JobConfig) -> dict:
     }
 
 
+def _scene_document(scene: SceneSpec) -> dict:
+    vec = lambda v: [float(c) for c in v]  # noqa: E731
+    return {"background": vec(scene.background), "sky": scene.sky, "ground": float(scene.ground), "up": vec(scene.up),
+            **{k: vec(getattr(scene, k)) for k in ("zenith", "horizontal") if getattr(scene, k) is not None}}
+
+
 def dump_config(config: JobConfig) -> str:
     """The resolved config as TOML, written into the job directory; ``load_config`` reads it back to ``config``.
 
     Written by :mod:`pipeline.tomlwrite`, so any string (quotes, backslashes,
     newlines, brackets, any Unicode) round-trips.  A config built in Python
-    passes the file-stem check of its camera names here, before a job writes
+    passes the file-stem check of its camera and scenario names here, before a job writes
     anything with them.
 
     Raises
     ------
     ConfigError
-        A camera name is not a plain file stem (:func:`file_stem_problem`) or
+        A camera or scenario name is not a plain file stem (:func:`file_stem_problem`) or
         repeats another (without case), or a value has no TOML form (a path that is not valid Unicode).
     """
-    for n, cam in enumerate(config.cameras):
-        problem = file_stem_problem(cam.name)
-        if not problem and any(_same_file_name(c.name, cam.name) for c in config.cameras[:n]):
-            problem = f"duplicate camera name {cam.name!r} (names are image file names, told apart without case)"
-        if problem:
-            raise ConfigError(f"{config.source}: [[cameras]] #{n + 1} name: {problem}")
+    for table, items in (("cameras", config.cameras), ("scenarios", config.scenarios)):
+        for n, item in enumerate(items):
+            problem = file_stem_problem(item.name)
+            if not problem and any(_same_file_name(c.name, item.name) for c in items[:n]):
+                problem = f"duplicate {table[:-1]} name {item.name!r} (names are file names, told apart without case)"
+            if problem:
+                raise ConfigError(f"{config.source}: [[{table}]] #{n + 1} name: {problem}")
     try:
         return tomlwrite.dumps(config_document(config), header="resolved from " + tomlwrite.string(str(config.source)))
     except (TypeError, ValueError) as err:

@@ -25,9 +25,13 @@ from pipeline.errors import directory_error, disk_full, is_disk_full, user_messa
 from pipeline.progress import say
 from pipeline.stages import outputs_stage, propagation_stage, render_stage, visibility_stage, voxelize_stage
 from pipeline.report import write_report
+from pipeline.scenarios import JOB_ROW, check_scenarios, open_scenario, scenario_config, scenario_voxels
+from pipeline.scenarios import write_materials
+from pipeline.scenarios import write_summary as write_scenarios_summary
 from pipeline.stages.sensors import sensors_stage
 from pipeline.integrity import ChunkDamage
-from pipeline.stores import JobDir, atomic_write_bytes, atomic_write_json, drop_shard_marker
+from pipeline.stores import (SCENARIO_TOML, SCENARIOS_DIR, JobDir, ScenarioDir, atomic_write_bytes, atomic_write_json,
+                             drop_shard_marker)
 
 # how many times a run retraces shards found damaged while the propagation reads them
 RETRACE_ATTEMPTS = 3
@@ -50,6 +54,21 @@ class JobResult:
     damage: list = field(default_factory=list)  # what was found damaged, set aside and computed again
     energy: dict = field(default_factory=dict)  # the power balance (pipeline.stages.outputs, energy.json)
     sensors: dict = field(default_factory=dict)  # per sensor set its figures (pipeline.stages.sensors)
+    scenarios: dict = field(default_factory=dict)  # per [[scenarios]] name its ScenarioResult
+
+
+@dataclass
+class ScenarioResult:
+    """What one lighting scenario produced (``pipeline.scenarios``): its folder ``JOBDIR/scenarios/NAME``,
+    images, sweeps, whether they converged, its energy balance and sensor figures, its seconds."""
+
+    folder: Path
+    images: list
+    iterations: int
+    converged: bool
+    energy: dict
+    sensors: dict
+    seconds: float
 
 
 def default_job_dir(config_path) -> Path:
@@ -98,47 +117,55 @@ def run(config: JobConfig | str | Path, out, *, scheduler: str | None = None, wo
             t["cluster_start"] = t.get("cluster_start", 0.0) + time.perf_counter() - t0
             return client
 
-        # A damaged chunk found by the sweeps sends the job back to the
-        # visibility stage for that shard (up to RETRACE_ATTEMPTS times); the
-        # cluster is closed during the propagation, which uses every core.
-        for attempt in range(RETRACE_ATTEMPTS + 1):
-            with contextlib.ExitStack() as cluster:
-                # an existing scheduler is reached first: a bad or unreachable
-                # address fails the job in seconds, before the voxelization's
-                # minutes; a LocalCluster starts after it, so that a bad mesh
-                # fails without waiting for worker processes
-                client = start_cluster(cluster) if address else None
-                if attempt == 0:
-                    t0 = time.perf_counter()
-                    vox = voxelize_stage(config, job, verbose, scene=scene)
-                    t["voxelize"] = time.perf_counter() - t0
-                    result.voxels = vox.n
-                    _warn_if_dark(config, vox)
-                    sizes["visibility"] = _visibility_bytes(vox.n, config.visibility.radius)
-                client = client or start_cluster(cluster)
-                t0 = time.perf_counter()
-                vis = visibility_stage(config, job, vox, client, verbose)
-                t["visibility"] = t.get("visibility", 0.0) + time.perf_counter() - t0
-            result.directions = int(len(vis.offsets))
-            result.visibility_reused = result.visibility_reused if attempt else vis.reused
-            result.shards_computed += vis.shards_computed
-
+        with contextlib.ExitStack() as cluster:
+            # an existing scheduler is reached first: a bad or unreachable
+            # address fails the job in seconds, before the voxelization's
+            # minutes; a LocalCluster starts after it, so that a bad mesh
+            # fails without waiting for worker processes
+            client = start_cluster(cluster) if address else None
             t0 = time.perf_counter()
-            try:
-                rad = propagation_stage(config, job, vox, vis, verbose)
-            except ChunkDamage as err:
-                # a chunk that checked out before the propagation and not while it read it: the sweeps
-                # check every chunk, so the checkpoints so far come from good data and are kept
-                if err.shard is None or attempt == RETRACE_ATTEMPTS:
-                    raise
-                job.found_damage(f"{err}; shard {err.shard} is traced again and the propagation resumes from "
-                                 "its last checkpoint", verbose)
-                drop_shard_marker(job, vis.key, err.shard)
-                continue
-            finally:
-                t["propagate"] = t.get("propagate", 0.0) + time.perf_counter() - t0
-            break
-        result.damage = list(job.damage)
+            vox = voxelize_stage(config, job, verbose, scene=scene)
+            t["voxelize"] = time.perf_counter() - t0
+            result.voxels = vox.n
+            _warn_if_dark(config, vox)
+            check_scenarios(config, vox.material_names, vox.exitance)  # before the visibility's minutes
+            sizes["visibility"] = _visibility_bytes(vox.n, config.visibility.radius)
+            client = client or start_cluster(cluster)
+            t0 = time.perf_counter()
+            vis = visibility_stage(config, job, vox, client, verbose)
+            t["visibility"] = time.perf_counter() - t0
+        result.directions = int(len(vis.offsets))
+        result.visibility_reused = vis.reused
+        result.shards_computed += vis.shards_computed
+
+        def solve(cfg, folder, v, clock="propagate"):
+            # A damaged chunk found by the sweeps sends the job back to the
+            # visibility stage for that shard (up to RETRACE_ATTEMPTS times);
+            # the cluster is closed during the propagation, which uses every core.
+            nonlocal vis
+            for attempt in range(RETRACE_ATTEMPTS + 1):
+                t0 = time.perf_counter()
+                try:
+                    return propagation_stage(cfg, folder, v, vis, verbose)
+                except ChunkDamage as err:
+                    # a chunk that checked out before the propagation and not while it read it: the sweeps
+                    # check every chunk, so the checkpoints so far come from good data and are kept
+                    if err.shard is None or attempt == RETRACE_ATTEMPTS:
+                        raise
+                    job.found_damage(f"{err}; shard {err.shard} is traced again and the propagation resumes "
+                                     "from its last checkpoint", verbose)
+                    drop_shard_marker(job, vis.key, err.shard)
+                finally:
+                    if clock:
+                        t[clock] = t.get(clock, 0.0) + time.perf_counter() - t0
+                with contextlib.ExitStack() as cluster:
+                    client = start_cluster(cluster)
+                    t0 = time.perf_counter()
+                    vis = visibility_stage(config, job, vox, client, verbose)
+                    t["visibility"] += time.perf_counter() - t0
+                result.shards_computed += vis.shards_computed
+
+        rad = solve(config, job, vox)
         result.iterations = rad.iterations
         result.converged = bool(rad.history and rad.history[-1]["bound"] < config.propagation.tolerance)
 
@@ -152,6 +179,18 @@ def run(config: JobConfig | str | Path, out, *, scheduler: str | None = None, wo
         job.set_status(stage="render")
         result.images = render_stage(config, job, vox, rad.b, verbose, h=rad.h)
         t["render"] = time.perf_counter() - t0
+
+        if config.scenarios:
+            t0 = time.perf_counter()
+            rows = [(JOB_ROW, result.sensors, result.energy)]
+            for spec in config.scenarios:
+                job.set_status(stage=f"scenario {spec.name}")
+                solved = _scenario(config, job, vox, vis, spec, solve, verbose)
+                result.scenarios[spec.name] = solved
+                rows.append((spec.name, solved.sensors, solved.energy))
+            write_scenarios_summary(job, rows)
+            t["scenarios"] = time.perf_counter() - t0
+        result.damage = list(job.damage)
 
         result.timings = t
         store_bytes = sum(p.stat().st_size for p in job.store_path.rglob("*") if p.is_file())
@@ -167,6 +206,8 @@ def run(config: JobConfig | str | Path, out, *, scheduler: str | None = None, wo
         )
         for exr, png in result.images:
             say(f"images       {png}\n             {exr}", verbose)
+        for name, solved in result.scenarios.items():
+            say(f"scenario     {name}: {solved.folder}", verbose)
         return result
     except KeyboardInterrupt:
         raise
@@ -179,6 +220,31 @@ def run(config: JobConfig | str | Path, out, *, scheduler: str | None = None, wo
         raise
     finally:
         job.release()
+
+
+def _scenario(config, job, vox, vis, spec, solve, verbose) -> ScenarioResult:
+    """Solve one lighting scenario on the job's visibility into its folder, with all of its outputs."""
+    t0 = time.perf_counter()
+    cfg = scenario_config(config, spec)
+    folder = open_scenario(job, config, spec)
+    v = scenario_voxels(vox, spec)
+    changed = ", ".join(c.name for c in spec.materials) or "no material"
+    say(f"scenario     {spec.name}: {changed} changed{', its own sky' if spec.scene else ''} -> {folder.root}", verbose)
+    folder.set_status(stage="propagate", finished=False, failed=False, error=None)
+    rad = solve(cfg, folder, v, clock=None)  # timed with the scenario as a whole
+    write_materials(folder, v)
+    folder.set_status(stage="outputs")
+    energy = outputs_stage(cfg, folder, v, vis, rad, verbose)
+    sensors = sensors_stage(cfg, folder, v, rad.b, verbose)
+    folder.set_status(stage="render")
+    images = render_stage(cfg, folder, v, rad.b, verbose, h=rad.h)
+    seconds = time.perf_counter() - t0
+    converged = bool(rad.history and rad.history[-1]["bound"] < config.propagation.tolerance)
+    atomic_write_json(folder.root / "timings.json", {"seconds": {"scenario": seconds}, "voxels": vox.n})
+    write_report(folder, cfg, {"scenario": seconds}, {"scenario": spec.name, "elements": vox.n, "sweeps":
+                                                      rad.iterations, "converged": converged})
+    folder.set_status(stage="done", finished=True)
+    return ScenarioResult(folder.root, images, rad.iterations, converged, energy, sensors, seconds)
 
 
 def _check_size(config, job, scheduler, workers):
@@ -260,4 +326,8 @@ def status(job_dir) -> dict:
     timings = job.root / "timings.json"
     if timings.is_file():
         info["timings"] = json.loads(timings.read_text())
+    # the scenarios solved in this job directory, those of earlier configs included
+    folders = sorted(p.parent for p in (job.root / SCENARIOS_DIR).glob(f"*/{SCENARIO_TOML}"))
+    if folders:
+        info["scenarios"] = {f.name: ScenarioDir(job, f.name).status() for f in folders}
     return info

@@ -15,6 +15,7 @@ import io
 import json
 import math
 from pathlib import Path
+from urllib.parse import quote
 
 from pipeline.images import FALSE_COLOUR_STOPS
 from pipeline.stores import JobDir, atomic_write_bytes
@@ -45,9 +46,11 @@ def _legend(top: float, unit: str) -> str:
             "colour; black: nothing seen)</div>")
 
 
-def _table(rows: list[list], header: list[str]) -> str:
+def _table(rows: list[list], header: list[str], raw_first=False) -> str:
+    # raw_first: the first cell of each row is HTML already (a link)
     head = "".join(f"<th>{_esc(h)}</th>" for h in header)
-    body = "".join("<tr>" + "".join(f"<td>{_esc(c)}</td>" for c in row) + "</tr>" for row in rows)
+    body = "".join("<tr>" + "".join(f"<td>{c if raw_first and k == 0 else _esc(c)}</td>" for k, c in enumerate(row))
+                   + "</tr>" for row in rows)
     return f"<table><tr>{head}</tr>{body}</table>"
 
 
@@ -117,6 +120,21 @@ def write_report(job: JobDir, config, timings: dict, extra: dict | None = None) 
         parts += ["<h2>Sensors</h2>", _table(
             [[r["name"], r["points"], r["lux_mean"], r["lux_min"], r["lux_max"], r["uniformity"]] for r in sensors],
             ["set", "points", "mean lux", "min lux", "max lux", "uniformity (min/mean)"])]
+
+    scenarios = _csv_rows(root / "scenarios.csv")
+    if scenarios:
+        def named(r):
+            name = r["scenario"]
+            page = root / "scenarios" / name / REPORT_HTML
+            if not page.is_file():
+                return _esc(name)
+            return f"<a href='scenarios/{quote(name)}/{REPORT_HTML}'>{_esc(name)}</a>"
+
+        parts += ["<h2>Scenarios</h2>", _table(
+            [[named(r), r["sensors"], r["lux_mean"], r["lux_min"], r["uniformity"], r["emitted_g"], r["absorbed_g"]]
+             for r in scenarios],
+            ["scenario", "sensors", "mean lux", "min lux", "uniformity", "emitted W (G)", "absorbed W (G)"],
+            raw_first=True)]
 
     surfaces = _csv_rows(root / "surfaces.csv")
     if surfaces:

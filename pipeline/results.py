@@ -1,6 +1,6 @@
 """A finished job's results, read back from its store: ``pipeline.open(JOBDIR)``.
 
-    results = pipeline.open("job")
+    results = pipeline.open("job")          # or "job/scenarios/NAME", a lighting scenario's
     results.b, results.h            # (N, 3) W/m^2 radiosity and irradiance per element
     results.position, results.normal
     results.probe(points, normals)  # (P, 3) W/m^2 at new sensor points, from the stored B
@@ -21,7 +21,7 @@ from pipeline.config import SensorSpec, load_config
 from pipeline.errors import UserError
 from pipeline.integrity import check_whole_array
 from pipeline.scene import scene_sky
-from pipeline.stores import JobDir
+from pipeline.stores import ScenarioDir, job_dir_at
 from workers.elements import ANCHOR_SCALE
 from workers.grid import Grid
 
@@ -77,7 +77,7 @@ class Results:
         """Measure a sensor set into ``sensors/NAME.csv`` / ``.npz`` and ``sensors.csv``; returns its figures."""
         from pipeline.stages.sensors import sensors_stage
 
-        return sensors_stage(self.config, JobDir(self.job_dir), self._as_voxels(), self.b, verbose, extra=[spec],
+        return sensors_stage(self.config, job_dir_at(self.job_dir), self._as_voxels(), self.b, verbose, extra=[spec],
                              only_extra=True)[spec.name]
 
     def _as_voxels(self):
@@ -98,25 +98,34 @@ class Results:
 
 
 def open_results(job_dir) -> Results:
-    """Read a finished job's results; UserError if it is not one, or an array it needs is damaged."""
-    job = JobDir(job_dir)
+    """Read a finished job's results, or one of its scenarios' (``JOBDIR/scenarios/NAME``); UserError if it is
+    not one, or an array it needs is damaged."""
+    job = job_dir_at(job_dir)
     if not job.config_path.is_file() or not job.store_path.is_dir():
         raise UserError(f"{job.root}: not a job directory (no config.toml and store.zarr)")
     if not job.status().get("finished"):
         raise UserError(f"{job.root}: the job has not finished (radiosity status {job.root}); run or resume it first")
     config = load_config(job.config_path)
+    if isinstance(job, ScenarioDir):
+        # the scenario's sky; its materials are in its own store
+        config = config.replace(scene=config.scenarios[0].scene or config.scene) if config.scenarios else config
     group = job.open_store(mode="r")
+    results = job.open_results(mode="r") if job.results_path.is_dir() else None
 
-    def read(spec):
-        if spec.name not in group:
+    def read(spec, where=group, path=job.store_path):
+        if where is None or spec.name not in where:
             raise UserError(f"{job.root}: the store has no {spec.name}: written by another version, or damaged; "
                             f"run the job again")
-        arr = group[spec.name]
-        bad = check_whole_array(job.store_path, arr, spec.name)
+        arr = where[spec.name]
+        bad = check_whole_array(path, arr, spec.name)
         if bad:
             key, reason = bad[0]
             raise UserError(f"{job.root}: {spec.name} chunk {key} is damaged ({reason}); run the job again")
         return arr[...]
+
+    def result(spec):
+        # what the propagation wrote: the job's store, or the scenario's radiosity.zarr
+        return read(spec, results, job.results_path)
 
     attrs = group.attrs
     grid = Grid(tuple(attrs["grid_origin"]), float(attrs["voxel_size"]), tuple(attrs["grid_dims"]))
@@ -126,9 +135,9 @@ def open_results(job_dir) -> Results:
     bounds = tuple(np.asarray(b, np.float64) for b in attrs["scene_bounds"])
     return Results(
         job.root, config, position, read(schema.VOXELS_NORMAL), read(schema.VOXELS_MATERIAL),
-        read(schema.VOXELS_OBJECT), read(schema.ELEMENTS_FRONT).astype(bool), read(schema.RADIOSITY_B),
-        read(schema.RADIOSITY_H), read(schema.RADIOSITY_SKY), tuple(attrs["material_names"]),
+        read(schema.VOXELS_OBJECT), read(schema.ELEMENTS_FRONT).astype(bool), result(schema.RADIOSITY_B),
+        result(schema.RADIOSITY_H), result(schema.RADIOSITY_SKY), tuple(attrs["material_names"]),
         tuple(attrs["object_names"]), grid, bounds, scene_sky(config.scene),
         (read(schema.OCTREE_CHILDREN), int(attrs["octree_depth"])), read(schema.ELEMENTS_COUNT), anchor, ijk,
-        read(schema.MATERIALS_EXITANCE).astype(np.float64), read(schema.VOXELS_EMISSION_WEIGHT).astype(np.float64),
+        result(schema.MATERIALS_EXITANCE).astype(np.float64), read(schema.VOXELS_EMISSION_WEIGHT).astype(np.float64),
     )

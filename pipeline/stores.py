@@ -11,6 +11,7 @@ Layout of ``JOBDIR``::
     state/status.json      stage, shards done, last residual (for ``radiosity status``)
     images/NAME.exr, .png  one pair per camera
     timings.json           wall time of each stage of the last run
+    scenarios/NAME/        one lighting scenario's results (:class:`ScenarioDir`)
 
 Nothing a later run trusts is ever half-written: small files are written to a
 temporary name, fsynced and renamed; a visibility shard counts as done only
@@ -108,9 +109,18 @@ class JobDir:
     def shard_marker_dir(self, key):
         return self.state / "visibility" / key
 
+    @property
+    def results_path(self):
+        """The zarr group the propagation's results (``radiosity/*``) go to: the job's store."""
+        return self.store_path
+
     # store --------------------------------------------------------------
     def open_store(self, mode="a"):
         return zarr.open_group(str(self.store_path), mode=mode, zarr_format=3)
+
+    def open_results(self, mode="a"):
+        """The group of :attr:`results_path`."""
+        return zarr.open_group(str(self.results_path), mode=mode, zarr_format=3)
 
     # status and ownership ------------------------------------------------
     def claim(self, command):
@@ -139,6 +149,49 @@ class JobDir:
 
     def status(self):
         return read_json(self.state / "status.json", {})
+
+
+SCENARIOS_DIR = "scenarios"
+SCENARIO_TOML = "scenario.toml"
+
+
+class ScenarioDir(JobDir):
+    """``JOBDIR/scenarios/NAME/``: one lighting scenario's results (``pipeline.scenarios``).
+
+    It reads the job's voxels and visibility (its store, its shard markers)
+    and keeps everything that depends on the lights and materials apart: its
+    own ``radiosity.zarr`` (``radiosity/*`` and ``materials/*``), checkpoints
+    and status (``state/``), images, sensors and tables, and ``scenario.toml``,
+    the job's resolved config with this scenario alone in ``[[scenarios]]``.
+    """
+
+    def __init__(self, job: JobDir, name: str):
+        super().__init__(job.root / SCENARIOS_DIR / name)
+        self.job = job
+        self.name = name
+
+    @property
+    def store_path(self):
+        return self.job.store_path
+
+    @property
+    def results_path(self):
+        return self.root / "radiosity.zarr"
+
+    @property
+    def config_path(self):
+        return self.root / SCENARIO_TOML
+
+    def shard_marker_dir(self, key):
+        return self.job.shard_marker_dir(key)
+
+
+def job_dir_at(path) -> JobDir:
+    """The :class:`JobDir` of a job directory, or the :class:`ScenarioDir` of one of its scenarios' folders."""
+    root = Path(path).resolve()
+    if (root / SCENARIO_TOML).is_file() and root.parent.name == SCENARIOS_DIR:
+        return ScenarioDir(JobDir(root.parent.parent), root.name)
+    return JobDir(root)
 
 
 # ----------------------------------------------------------------------------

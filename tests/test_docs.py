@@ -37,18 +37,25 @@ def test_config_table_declares_every_field_the_parser_fills():
         "[propagation]": config.PropagationSpec,
         "[[cameras]]": config.CameraSpec,
         "[[sensors]]": config.SensorSpec,
+        "[[scenarios]]": config.ScenarioSpec,
+        "[scenarios.materials.NAME]": config.MaterialChange,
+        "[scenarios.scene]": config.SceneSpec,
         "[cluster]": config.ClusterSpec,
     }
+    # fields that are a table's own name, or sub-tables declared as sections of their own
+    not_keys = {config.MaterialSpec: {"name"}, config.MaterialChange: {"name"},
+                config.ScenarioSpec: {"materials", "scene"}}
     assert {k.section for k in config.KEYS} == set(sections)
     for section, cls in sections.items():
-        fields = {f.name for f in dataclasses.fields(cls)} - ({"name"} if cls is config.MaterialSpec else set())
+        fields = {f.name for f in dataclasses.fields(cls)} - not_keys.get(cls, set())
         assert {k.key for k in config.KEYS if k.section == section} == fields, section
     top = {f.name for f in dataclasses.fields(config.JobConfig)} - {"source"}
     assert config._TOP_KEYS == top
 
 
 def test_declared_defaults_are_the_dataclass_defaults():
-    sections = {"[scene]": config.SceneSpec, "[voxelization]": config.VoxelizationSpec,
+    sections = {"[scene]": config.SceneSpec, "[scenarios.scene]": config.SceneSpec,
+                "[voxelization]": config.VoxelizationSpec,
                 "[visibility]": config.VisibilitySpec, "[propagation]": config.PropagationSpec,
                 "[cluster]": config.ClusterSpec}
     for key in config.KEYS:

@@ -138,7 +138,7 @@ def propagation_stage(config: JobConfig, job: JobDir, vox: Voxels, vis: Visibili
     h, sky_factor, sky_in = irradiance(unit, real, b, emit, emit_shot, rho, received)
     del unit, real
     b = b + emit_shot
-    store = job.open_store()
+    store = job.open_results()
     write_array(store, schema.RADIOSITY_H, h.astype(np.float32))
     write_array(store, schema.RADIOSITY_SKY, sky_factor.astype(np.float32))
     say(f"propagate    irradiance and sky view factor of every element, {time.perf_counter() - t0:.1f}s", verbose)
