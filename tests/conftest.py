@@ -76,6 +76,7 @@ COMPILE_GROUPS = {
     "test_stages.py": "voxelize",
     "test_plan.py": "voxelize",
     "test_render.py": "render",
+    "test_scenarios.py": "render",  # its jobs render and probe: the render module compiles once
     "test_propagate.py": "propagate",
     "test_lines.py": "walk",
     "test_seams.py": "elements",  # the surface elements' kernels compile once
