@@ -113,6 +113,11 @@ class PropagationSpec:
         paper's A(v), the solid angle of v's frontier faces).
     anderson : depth m of Anderson mixing (``workers.accelerate``); 0 is off.
         When on it replaces the extrapolation.
+    direct : "lines" (the emitters' light arrives along the visibility lines, as all light does) or
+        "sampled" (each element takes it from points drawn on the emitters, ``workers.direct``;
+        the lines then carry only the reflected light).
+    direct_samples : with "sampled", the fewest points an element draws on the emitters, and the most
+        strata they are grouped into (``workers.direct``).
     """
 
     method: str = "gauss-seidel"
@@ -122,6 +127,8 @@ class PropagationSpec:
     direction_weights: str = "voronoi"
     extrapolate: bool = True
     anderson: int = 0
+    direct: str = "lines"
+    direct_samples: int = 256
 
 
 @dataclass(frozen=True)
@@ -337,6 +344,15 @@ KEYS: tuple[Key, ...] = (
     Key("[propagation]", "anderson", "integer", _P.anderson,
         "depth m of Anderson mixing of the last m + 1 sweeps, in place of the extrapolation; 0 is off",
         lo=0, hi=8),
+    Key("[propagation]", "direct", "string", _P.direct,
+        '"lines": the emitters\' light arrives along the visibility lines, like all light; "sampled": every '
+        "element takes it from points drawn on the emitters' surface through the sensors' visibility rule, "
+        "without the direction set's pattern, and the lines carry only the reflected light (docs/method.md)",
+        choices=("lines", "sampled")),
+    Key("[propagation]", "direct_samples", "integer", _P.direct_samples,
+        'with direct = "sampled": the fewest points each element draws on the emitters, which are grouped into '
+        "at most this many strata of a power-of-two side; ceil(samples / strata) points in each, more in those "
+        "nearer than four times their size", lo=1, hi=4096),
     Key("[[cameras]]", "name", "string", "camera0",
         "stem of the camera's images `images/NAME.exr` and `.png`: a plain file stem (see File names below)",
         shown='"camera0", "camera1", ...'),
@@ -674,6 +690,8 @@ def parse_config(raw: dict, source: Path) -> JobConfig:
         direction_weights=r.read("direction_weights"),
         extrapolate=r.read("extrapolate"),
         anderson=r.read("anderson"),
+        direct=r.read("direct"),
+        direct_samples=r.read("direct_samples"),
     )
     if prop.method == "gauss-seidel" and vis.method == "parallel":
         r.fail("method", '"gauss-seidel" needs [visibility] method = "walk" (rows of one voxel); use "jacobi"')
@@ -835,7 +853,8 @@ def config_document(config: JobConfig) -> dict:
         "propagation": {
             "method": p.method, "max_iterations": p.max_iterations, "tolerance": float(p.tolerance),
             "normalize_weights": p.normalize_weights, "direction_weights": p.direction_weights,
-            "extrapolate": p.extrapolate, "anderson": p.anderson,
+            "extrapolate": p.extrapolate, "anderson": p.anderson, "direct": p.direct,
+            "direct_samples": p.direct_samples,
         },
         "cameras": [
             {"name": cam.name, "position": vec(cam.position), "look_at": vec(cam.look_at), "up": vec(cam.up),

@@ -4,6 +4,9 @@
   4 units above an 8 x 8 floor, with sensor points whose irradiance from the
   light alone is exact (:func:`rectangle_irradiance`; they face up, so they
   see the light and the black sky, never the floor).
+* :func:`panel_over_black_floor`: the same light over a black floor, so that
+  the floor's irradiance is the light's direct light alone, exact at every
+  element (:func:`floor_direct_error`).
 * :func:`unit_cube`: the six inner faces of a unit cube as six objects,
   whose view factors are exact (:data:`CUBE_OPPOSITE`, :data:`CUBE_ADJACENT`).
 """
@@ -79,6 +82,41 @@ def light_over_floor(directory, *, resolution=16, radius=16, method="walk", elem
     }
     exact = np.array([rectangle_irradiance(p, (-s, -s), (s, s), LIGHT_HEIGHT, LIGHT_EXITANCE) for p in UP_SENSORS])
     return parse_config(raw, d / "job.toml"), exact
+
+
+def panel_over_black_floor(directory, *, resolution=64, radius=16, method="walk", direct="sampled", samples=256):
+    """The JobConfig of the square light over a black 8 x 8 floor (reflectance 0): the floor's H is its direct light."""
+    d = Path(directory).resolve()
+    d.mkdir(parents=True, exist_ok=True)
+    s = LIGHT_HALF
+    light = quad(d / "light.obj", [[-s, LIGHT_HEIGHT, -s], [s, LIGHT_HEIGHT, -s], [s, LIGHT_HEIGHT, s],
+                                   [-s, LIGHT_HEIGHT, s]])
+    floor = quad(d / "floor.obj", [[-4, 0, -4], [-4, 0, 4], [4, 0, 4], [4, 0, -4]])
+    raw = {
+        "objects": [{"mesh": str(light), "material": "light"}, {"mesh": str(floor), "material": "floor"}],
+        "materials": {"light": {"reflectance": [0.0] * 3, "exitance": [LIGHT_EXITANCE] * 3},
+                      "floor": {"reflectance": [0.0] * 3}},
+        "voxelization": {"resolution": resolution},
+        "visibility": {"radius": radius, "method": method},
+        "propagation": {"method": "gauss-seidel" if method == "walk" else "jacobi", "tolerance": 1e-6,
+                        "direct": direct, "direct_samples": samples},
+        "cluster": {"workers": 1},
+    }
+    return parse_config(raw, d / "job.toml")
+
+
+def floor_direct_error(results, inside=3.5):
+    """``(P,)`` each floor element's H over the exact irradiance from the light (:func:`rectangle_irradiance`) at
+    its position, for the elements within ``inside`` of the floor's centre on both axes (away from its rim).
+
+    ``results``: ``pipeline.open`` of a :func:`panel_over_black_floor` job.
+    """
+    floor = np.array([n == "floor" for n in results.material_names])[results.material]
+    pos = results.position[floor]
+    keep = (np.abs(pos[:, 0]) < inside) & (np.abs(pos[:, 2]) < inside)
+    s = LIGHT_HALF
+    exact = np.array([rectangle_irradiance(p, (-s, -s), (s, s), LIGHT_HEIGHT, LIGHT_EXITANCE) for p in pos[keep]])
+    return results.h[floor][keep, 0].astype(np.float64) / exact
 
 
 def unit_cube(directory, *, resolution=24, radius=12, method="walk", elements=True):

@@ -77,6 +77,7 @@ COMPILE_GROUPS = {
     "test_plan.py": "voxelize",
     "test_render.py": "render",
     "test_scenarios.py": "render",  # its jobs render and probe: the render module compiles once
+    "test_direct.py": "render",  # the direct light walks rays with the sensors' kernels
     "test_propagate.py": "propagate",
     "test_lines.py": "walk",
     "test_seams.py": "elements",  # the surface elements' kernels compile once

@@ -28,6 +28,8 @@ from pipeline.stores import CheckpointWriter, JobDir, load_checkpoint, write_arr
 from workers import jit
 from workers.accelerate import accelerator, contraction_bound, error_scale
 from workers.bundles import ElementSet
+from workers.buried import SEALED
+from workers.direct import RULE as DIRECT_RULE, direct_irradiance, near_creases
 from workers.emission import voxel_area
 from workers.propagate import direction_weights, weight_scales
 from workers.shoot import SMALL_EMITTER_VOXELS, ShotScene, shoot_emitters, shooters
@@ -87,6 +89,7 @@ def propagation_key(vox: Voxels, vis: Visibility, config: JobConfig, shot: np.nd
         "propagation", PROPAGATION_VERSION, vis.key, vox.material, vox.reflectance, vox.exitance, vox.emission_weight,
         config.scene.background, config.scene.sky, config.scene.zenith, config.scene.horizontal, config.scene.ground,
         config.scene.up, p.method, p.normalize_weights, p.extrapolate, p.anderson, p.direction_weights,
+        p.direct, p.direct_samples, DIRECT_RULE if p.direct == "sampled" else 0,
         # an array part of its own: digest hashes arrays by their bytes
         shot_ids, np.flatnonzero(vis.unseen) if vis.unseen is not None else np.zeros(0, np.int64),
     )
@@ -111,7 +114,10 @@ def propagation_stage(config: JobConfig, job: JobDir, vox: Voxels, vis: Visibili
     wdir = direction_weights(vis.offsets, solid)
     # contraction factor of one sweep: the bound on the remaining error uses it
     q = float(np.max(rho.max(axis=1) * (1.0 if p.normalize_weights else sums))) if n else 0.0
-    shot, emit_kept, emit_sweep, received = _shoot(vox, vis, wdir, scale, emit, rho, verbose)
+    if p.direct == "sampled":
+        shot, emit_kept, emit_sweep, received = _sampled(job, vox, vis, config, emit, rho, verbose)
+    else:
+        shot, emit_kept, emit_sweep, received = _shoot(vox, vis, wdir, scale, emit, rho, verbose)
     emit_shot = emit - emit_kept  # the shot voxels' E, added back at the end
 
     key = propagation_key(vox, vis, config, shot)
@@ -258,6 +264,41 @@ def iterate(sweep, accel, loop: Loop, state, it0=0, history=None, verbose=False)
             say(f"propagate    sweep {it:4d}  residual {rel:.3e}  error bound {seen.bound:.3e}{seen.note}"
                 f"  {history[-1]['seconds']:.2f}s", verbose)
     return accel.answer, it, converged
+
+
+def _sampled(job, vox, vis, config, emit, rho, verbose):
+    """Direct light by sampling the emitters (``workers.direct``), in the shot's terms (:func:`_shoot`).
+
+    Every emitting element is "shot": the sweeps iterate on G = B - E, so the
+    lines carry only reflected light, and each element's direct irradiance
+    comes from points drawn on the emitters.  With one element a voxel, a
+    voxel at an edge or a contact (a crease voxel, or one beside it) holds one
+    point for two faces, and a point cannot tell which side of the other face
+    it is on: those take the lines' direct light instead, one gather sweep of
+    the emitters' E.  Elements no output sees, and those sealed inside solids,
+    draw nothing.
+    """
+    n = vox.n
+    t0 = time.perf_counter()
+    emitting = emit.max(axis=1) > 0 if n else np.zeros(0, bool)
+    if not emitting.any():
+        return emitting, emit, emit, np.zeros_like(emit)
+    active = (vox.traced > 0) & (vis.buried != SEALED)
+    if vis.unseen is not None:
+        active &= ~vis.unseen
+    band = np.zeros(n, bool) if vox.elements else near_creases(vox.ijk, vox.crease > 0)
+    received = direct_irradiance(vox.children, vox.depth, vox.grid.dims, vox.ijk, vox.normal, vox.count, vox.anchor,
+                                 emit, voxel_area(vox.normal), active & ~band, config.propagation.direct_samples)
+    note = ""
+    if band.any():
+        lines = gather_sweep(job, vox, vis, gather_inputs(vox, vis, config), np.zeros((len(vis.offsets), 3)))(emit)
+        received = np.where(band[:, None], lines, received)
+        note = f"; {int(np.count_nonzero(band))} at edges and contacts along the lines"
+    emit_kept = np.where(emitting[:, None], 0.0, emit)
+    say(f"propagate    direct light of {int(np.count_nonzero(active & ~band))} elements from points on "
+        f"{int(np.count_nonzero(emitting))} emitter elements in at most {config.propagation.direct_samples} "
+        f"strata{note}, {time.perf_counter() - t0:.1f}s", verbose)
+    return emitting, emit_kept, emit_kept + rho * received, received
 
 
 def _shoot(vox, vis, wdir, scale, emit, rho, verbose):
