@@ -241,7 +241,33 @@ def verify_job(job_dir) -> Report:
                 report.retrace[shard] = reason
     for line in check_checkpoint(job):
         report.problems.append(line)
+    _verify_scenarios(job, report)
     return report
+
+
+def _verify_scenarios(job, report):
+    # each scenario's results (pipeline.scenarios), which its next run rewrites, and its checkpoint
+    import zarr
+
+    from pipeline.stores import SCENARIO_TOML, SCENARIOS_DIR, ScenarioDir, check_checkpoint
+
+    for folder in sorted(p.parent for p in (job.root / SCENARIOS_DIR).glob(f"*/{SCENARIO_TOML}")):
+        scenario = ScenarioDir(job, folder.name)
+        where = f"{SCENARIOS_DIR}/{folder.name}"
+        if not scenario.results_path.is_dir():
+            continue
+        try:
+            group = zarr.open_group(str(scenario.results_path), mode="r", zarr_format=3)
+            names = [f"{g}/{a}" for g, sub in group.groups() for a, _ in sub.arrays()]
+        except Exception as err:  # noqa: BLE001 - whatever zarr raises on a broken group, it is damage
+            report.problems.append(f"{where}/radiosity.zarr: cannot be opened ({err}); the next run rewrites it")
+            continue
+        for name in names:
+            for chunk, reason in check_whole_array(scenario.results_path, group[name], name):
+                report.chunks += 1
+                report.problems.append(f"{where} {name} chunk {chunk}: {reason}; the next run rewrites it")
+        for line in check_checkpoint(scenario):
+            report.problems.append(f"{where}: {line}")
 
 
 def _healer(spec):

@@ -209,3 +209,12 @@ def test_adding_a_scenario_traces_nothing_and_keeps_the_others(tmp_path):
     assert np.array_equal(before["job"], _b(again.job_dir))
     assert np.array_equal(before["dim"], _b(again.job_dir / "scenarios" / "dim"))
     assert (again.job_dir / "scenarios" / "sky" / "radiosity.zarr").is_dir()
+    # verify checks a scenario's results too, naming the scenario and the chunk
+    chunk = next((again.job_dir / "scenarios" / "dim" / "radiosity.zarr" / "radiosity" / "B").rglob("c/*/*"))
+    data = bytearray(chunk.read_bytes())
+    data[len(data) // 2] ^= 0xFF
+    chunk.write_bytes(bytes(data))
+    run = subprocess.run([sys.executable, "-m", "pipeline.cli", "verify", str(again.job_dir)], capture_output=True,
+                         text=True)
+    assert run.returncode == 1, run.stdout + run.stderr
+    assert "scenarios/dim radiosity/B chunk" in run.stdout, run.stdout
