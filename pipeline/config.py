@@ -89,16 +89,18 @@ class VisibilitySpec:
     method : "walk" (the paper's octree line walk, one line per voxel and
         direction; rows of one voxel) or "parallel" (families of parallel
         lines, one O(N) pass per direction pair; streams of one direction).
-    shard_voxels, chunk_voxels : walk only, voxels per dask task / per zarr chunk.
+    shard_voxels, chunk_voxels : walk only, voxels per dask task / per zarr
+        chunk; shard_voxels 0 picks at most 4096, fewer in a small job
+        (``pipeline.shards.shard_voxels``).
     pairs_per_shard : parallel only, direction pairs per dask task; 0 picks
         about 2**25 entries (32 M, 128 MB of int32 before compression) per
-        task, ``pipeline.stages.SHARD_ENTRIES``.
+        task, fewer in a small job (``pipeline.shards.pairs_per_shard``).
     chunk_entries : parallel only, int32 entries per zarr chunk.
     """
 
     radius: float = 20.0
     method: str = "walk"
-    shard_voxels: int = 4096
+    shard_voxels: int = 0
     chunk_voxels: int = 1024
     pairs_per_shard: int = 0
     chunk_entries: int = 1 << 22
@@ -279,12 +281,13 @@ KEYS: tuple[Key, ...] = (
         '"walk": the paper\'s octree line walk, one line per voxel and direction; "parallel": families '
         "of parallel discrete lines, one O(N) pass per direction pair", choices=("walk", "parallel")),
     Key("[visibility]", "shard_voxels", "integer", _V.shard_voxels,
-        "walk: voxels per dask task; a multiple of `chunk_voxels`", lo=1),
+        "walk: voxels per dask task, a multiple of `chunk_voxels`; 0 picks at most 4096, and in a small job "
+        "fewer, so that every worker gets 4 tasks", lo=0),
     Key("[visibility]", "chunk_voxels", "integer", _V.chunk_voxels,
         "walk: rows per zarr chunk of `visibility/hits`", lo=1),
     Key("[visibility]", "pairs_per_shard", "integer", _V.pairs_per_shard,
-        "parallel: direction pairs per dask task; 0 picks about 2**25 entries (128 MB of int32) per task",
-        lo=0),
+        "parallel: direction pairs per dask task; 0 picks about 2**25 entries (128 MB of int32) per task, and "
+        "in a small job fewer, so that every worker gets 4 tasks", lo=0),
     Key("[visibility]", "chunk_entries", "integer", _V.chunk_entries,
         "parallel: int32 entries per zarr chunk of `visibility/lines`", lo=1024),
     Key("[propagation]", "method", "string", _P.method,

@@ -207,6 +207,7 @@ def estimate(config: JobConfig, workers: int | None = None, scene=None, remote_w
         machine's (the peak counts the driver only; the time assumes as many cores as this machine's).
     """
     from pipeline.scene import load_scene
+    from pipeline.shards import pairs_per_shard, shard_voxels
     from workers.grid import grid_for_bounds
 
     c = CALIBRATION
@@ -228,15 +229,14 @@ def estimate(config: JobConfig, workers: int | None = None, scene=None, remote_w
         a, b = c["parallel_bytes_per_entry"]
         vis_core_s = entries * c["parallel_core_s_per_entry"] + pairs * c["parallel_core_s_per_pair"]
         sweep_core_s = entries * c["parallel_sweep_core_s_per_entry"]
-        pps = spec.pairs_per_shard or max(1, min(pairs, (1 << 25) // n))
-        task_entries = min(pps, pairs) * n
+        task_entries = pairs_per_shard(spec, n, pairs, workers) * n
     else:
         front = d // 2
         entries = n * front
         a, b = c["walk_bytes_per_entry"]
         vis_core_s = entries * c["walk_core_s_per_entry"]
         sweep_core_s = entries * c["walk_sweep_core_s_per_entry"]
-        task_entries = min(spec.shard_voxels, n) * front
+        task_entries = min(shard_voxels(spec, n, workers), n) * front
     store = entries * (a + b * log_n) + n * c["store_bytes_per_voxel"]
 
     area = _areas(scene)

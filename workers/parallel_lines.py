@@ -569,9 +569,11 @@ def trace_pairs(neighbours, dims, vox, directions, p0, p1, layouts, threads):
     counts = np.zeros((npairs, 2), np.int64)
     # the parallel loop only deals the workers; their work is one serial
     # kernel (_trace_worker): numba compiles a parallel loop's body several
-    # times over, and this body is the largest of the project
+    # times over, and this body is the largest of the project.  The loop
+    # index is int64 where numba types the loop and uint64 where it lowers
+    # it: cast, the worker is compiled for one signature, not two.
     for t in prange(threads):
-        _trace_worker(t, threads, neighbours, dims, vox, directions, p0, layouts, entries, counts)
+        _trace_worker(np.int64(t), threads, neighbours, dims, vox, directions, p0, layouts, entries, counts)
     return entries, counts
 
 

@@ -19,6 +19,7 @@ import numpy as np
 
 from pipeline import schema
 from pipeline.chunks import RowChunks, clear_chunks, seal_chunks
+from pipeline.shards import pairs_per_shard
 from pipeline.stages.sweeps import lines_sweep
 from pipeline.stages.visibility import ShardPlan, TaskInputs, open_for_shard
 from pipeline.stores import create_back_weight, create_lines, write_array
@@ -32,12 +33,6 @@ from workers.parallel_lines import (
     voxel_major,
 )
 
-# pairs_per_shard = 0: about this many entries per task (128 MB of int32
-# before compression), so a task's output fits in memory next to the scene
-# while a shard still takes seconds, not minutes.  A stored row holds a
-# voxel's entries of all the shard's pairs, so larger shards share the
-# gather's work per row (normal, weights, buried test) among more entries.
-SHARD_ENTRIES = 1 << 25
 
 
 class LinesLayout(NamedTuple):
@@ -69,21 +64,6 @@ class LinesInputs(NamedTuple):
     solid: np.ndarray  # (D,) float64
 
 
-def pairs_per_shard(spec, n, n_pairs, stored=None):
-    """Direction pairs per task: the config's; else ``stored``, the pairs per shard of a store of this
-    geometry, if there is one; else about SHARD_ENTRIES entries (a pair has <= N).
-
-    The entries do not depend on the shards, so with ``pairs_per_shard = 0``
-    a store of this geometry made with another shard size is reused, or
-    resumed, as it is.
-    """
-    if spec.pairs_per_shard:
-        return max(1, min(spec.pairs_per_shard, n_pairs))
-    if isinstance(stored, int) and 0 < stored <= n_pairs:
-        return stored
-    return max(1, min(n_pairs, SHARD_ENTRIES // max(n, 1)))
-
-
 def line_chunks(layout: LinesLayout, chunk: int):
     """The parallel store's shards ``[(p0, p1)]`` (pair ranges) and every chunk in write order ``[(shard, k, entries)]``."""
     pps, n_pairs = layout.pairs_per_shard, len(layout.pairs)
@@ -112,10 +92,10 @@ class ParallelMethod:
             raise ValueError(f"{vox.n:,} voxels: [visibility] method = \"parallel\" takes fewer than {BACK_HIT:,}; "
                              "lower [voxelization] resolution or use method = \"walk\"")
 
-    def plan(self, spec, vox, key, offsets, existing):
+    def plan(self, spec, vox, key, offsets, existing, workers=1):
         pairs = direction_pairs(offsets)
         same = existing is not None and existing.attrs.get("key") == key
-        pps = pairs_per_shard(spec, vox.n, len(pairs), existing.attrs.get("pairs_per_shard") if same else None)
+        pps = pairs_per_shard(spec, vox.n, len(pairs), workers, existing.attrs.get("pairs_per_shard") if same else None)
         n_shards = math.ceil(len(pairs) / pps) if len(pairs) else 0
         width = pps * max(vox.n, 1)  # a pair has at most one entry per voxel
         matches = (

@@ -18,7 +18,8 @@ import numpy as np
 
 from pipeline import schema
 from pipeline.config import JobConfig
-from pipeline.progress import say
+from pipeline.compiling import notice
+from pipeline.progress import Phases, say
 from pipeline.scene import scene_sky
 from pipeline.stages.keys import digest
 from pipeline.stages.sweeps import SweepInputs
@@ -106,6 +107,7 @@ def propagation_stage(config: JobConfig, job: JobDir, vox: Voxels, vis: Visibili
     emit = vox.emitted
     rho = reflectance(vox, vis)
     jit.set_threads(os.cpu_count())
+    notice("propagate", "propagate", f"propagate-{vis.method}", verbose=verbose)
     solid = direction_solid_angles(vis.offsets, vis.solid_angle, p.direction_weights)
     scale, sums = weight_scales(vox.nq, vis.offsets, solid, p.normalize_weights)
     wdir = direction_weights(vis.offsets, solid)
@@ -133,9 +135,10 @@ def propagation_stage(config: JobConfig, job: JobDir, vox: Voxels, vis: Visibili
     b, it, converged = iterate(sweep, accelerator(p.anderson, p.extrapolate), loop, state, it0, history, verbose)
     del sweep
     t0 = time.perf_counter()
-    unit = gather_sweep(job, vox, vis, inputs)
-    real = gather_sweep(job, vox, vis, inputs, sky) if sky.any() else None
-    h, sky_factor, sky_in = irradiance(unit, real, b, emit, emit_shot, rho, received)
+    with Phases("propagate", enabled=verbose, delay=3.0, detail=lambda: "irradiance and sky view factor"):
+        unit = gather_sweep(job, vox, vis, inputs)
+        real = gather_sweep(job, vox, vis, inputs, sky) if sky.any() else None
+        h, sky_factor, sky_in = irradiance(unit, real, b, emit, emit_shot, rho, received)
     del unit, real
     b = b + emit_shot
     store = job.open_store()
@@ -242,7 +245,8 @@ def iterate(sweep, accel, loop: Loop, state, it0=0, history=None, verbose=False)
     with CheckpointWriter() as checkpoints:
         while it < loop.max_iterations and not converged:
             t0 = time.perf_counter()
-            s = sweep(x)  # a new array (Gauss-Seidel works on a copy)
+            with _sweep_progress(sweep, it + 1, verbose):
+                s = sweep(x)  # a new array (Gauss-Seidel works on a copy)
             it += 1
             f = s - x
             top = error_scale(s, loop.emit)
@@ -258,6 +262,15 @@ def iterate(sweep, accel, loop: Loop, state, it0=0, history=None, verbose=False)
             say(f"propagate    sweep {it:4d}  residual {rel:.3e}  error bound {seen.bound:.3e}{seen.note}"
                 f"  {history[-1]['seconds']:.2f}s", verbose)
     return accel.answer, it, converged
+
+
+def _sweep_progress(sweep, it, verbose):
+    """The line of sweep ``it`` under way, with its chunks gathered so far (silent for a sweep of a few seconds)."""
+    count = getattr(sweep, "chunks", None)
+    if count is None:
+        return Phases("propagate", enabled=verbose, delay=3.0, detail=lambda: f"sweep {it:4d}")
+    return Phases("propagate", enabled=verbose, delay=3.0,
+                  detail=lambda: f"sweep {it:4d}  {count.done}/{count.total} chunks")
 
 
 def _shoot(vox, vis, wdir, scale, emit, rho, verbose):
@@ -286,7 +299,8 @@ def _shoot(vox, vis, wdir, scale, emit, rho, verbose):
                 if vox.elements else None)
     scene = ShotScene(vox.children, vox.depth, np.asarray(vox.grid.dims, np.int64), vox.ijk, vox.nq, vox.crease,
                       voxel_area(vox.normal), vis.offsets, wdir, scale, elements)
-    received, lines, share = shoot_emitters(scene, emit, shot, vis.buried)
+    with Phases("propagate", enabled=verbose, delay=3.0, detail=lambda: "shooting the small emitters' light"):
+        received, lines, share = shoot_emitters(scene, emit, shot, vis.buried)
     say(f"propagate    {int(np.count_nonzero(shot))} emitter voxels (open sides, or an emitter of under "
         f"{SMALL_EMITTER_VOXELS} voxels) shot their light along {lines} lines, "
         f"{'none' if share is None else f'{100.0 * share:.1f}%'} of it delivered to a surface, "

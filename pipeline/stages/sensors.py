@@ -22,8 +22,9 @@ from pathlib import Path
 
 import numpy as np
 
+from pipeline.compiling import notice
 from pipeline.config import ConfigError, SensorSpec
-from pipeline.progress import say
+from pipeline.progress import Progress, say
 from pipeline.scene import scene_sky
 from pipeline.stores import JobDir, atomic_write_bytes
 from workers import jit
@@ -104,16 +105,32 @@ def sensor_points(spec: SensorSpec, bounds):
     return read_points(spec.points) if spec.points is not None else grid_points(spec, bounds)
 
 
-def measure(vox, b, emit, background, points, normals, rays):
+# rays of one call of the probe: a set of more is measured in batches, each a step of its progress line
+BATCH_RAYS = 1 << 22
+
+
+def measure(vox, b, emit, background, points, normals, rays, progress=None):
     """Irradiance ``(P, 3)`` W/m^2 at the points (``workers.render.probe``), with every core.
 
     ``vox``: what locates the elements (children, depth, grid, ijk, count, normal, anchor), ``b``, ``emit``
-    (N, 3) W/m^2 their radiosity and emitted exitance.
+    (N, 3) W/m^2 their radiosity and emitted exitance.  ``progress(batches)``, if given, returns a
+    :class:`pipeline.progress.Progress` that is told each batch of points (:data:`BATCH_RAYS` rays; each
+    point's value is its own, whatever the batch).
     """
     jit.set_threads(os.cpu_count())
     octree = Octree(vox.children, vox.depth, np.array(vox.grid.dims, np.int64))
-    return probe(octree, np.array(vox.grid.origin), vox.grid.h, points, normals, b, vox.count, vox.normal, vox.anchor,
-                 background, rays, emit=emit, column=voxel_area(vox.normal), ijk=vox.ijk)
+    points, normals = np.asarray(points, np.float64).reshape(-1, 3), np.asarray(normals, np.float64).reshape(-1, 3)
+    step = max(1, BATCH_RAYS // max(int(rays), 1))
+    starts = range(0, max(len(points), 1), step)
+    bar = progress(len(starts)) if progress is not None and len(starts) > 1 else None
+    column = voxel_area(vox.normal)
+    out = []
+    for p0 in starts:
+        out.append(probe(octree, np.array(vox.grid.origin), vox.grid.h, points[p0 : p0 + step], normals[p0 : p0 + step],
+                         b, vox.count, vox.normal, vox.anchor, background, rays, emit=emit, column=column, ijk=vox.ijk))
+        if bar is not None:
+            bar.update(1)
+    return np.concatenate(out) if len(out) != 1 else out[0]
 
 
 def daylight_factor(irradiance, horizontal):
@@ -196,12 +213,16 @@ def sensors_stage(config, job: JobDir, vox, b, verbose=True, extra=(), only_extr
     ``[SensorSpec]``; returns their figures by name.  ``vox``: as :func:`measure`, with exitance, material
     and emission_weight."""
     figures = {}
-    for spec in (() if only_extra else tuple(config.sensors)) + tuple(extra):
+    sets = (() if only_extra else tuple(config.sensors)) + tuple(extra)
+    if sets:
+        notice("sensors", "sensors", verbose=verbose)
+    for spec in sets:
         t0 = time.perf_counter()
         points, normals = sensor_points(spec, vox.bounds)
         # B as stored (float32), for the same reason
         sky = scene_sky(config.scene)
-        e = measure(vox, b.astype(np.float32), emitted(vox), sky, points, normals, spec.rays)
+        bar = lambda total: Progress("sensors", total, " batches", enabled=verbose, delay=3.0)  # noqa: E731
+        e = measure(vox, b.astype(np.float32), emitted(vox), sky, points, normals, spec.rays, bar)
         horizontal = horizontal_irradiance(sky) if config.scene.sky == "cie-overcast" else None
         f = figures[spec.name] = write_set(job, spec.name, points, normals, e, horizontal)
         say(f"sensors      {spec.name}: {f['points']} points x {spec.rays} rays, illuminance mean {f['lux_mean']:.4g} "

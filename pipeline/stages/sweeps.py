@@ -26,6 +26,25 @@ from workers.propagate import (
 )
 
 
+class ChunkCount:
+    """The chunks a sweep has gathered so far, for its progress line: ``done`` of ``total``.
+
+    Each thread counts in its own slot (no lock, no lost count); the sweep
+    resets them when it starts.
+    """
+
+    def __init__(self, total, threads=1):
+        self.total = total
+        self.counts = [0] * threads
+
+    def reset(self):
+        self.counts = [0] * len(self.counts)
+
+    @property
+    def done(self):
+        return sum(self.counts)
+
+
 class SweepInputs(NamedTuple):
     """What a sweep gathers with, besides the store: equation (3)'s terms, per voxel and per direction."""
 
@@ -44,6 +63,7 @@ class SweepInputs(NamedTuple):
 def rows_sweep(read, n_chunks, chunk, method, inputs: SweepInputs):
     """``sweep(b) -> b_new`` over the walk's rows: ``read(c)`` gives chunk c, rows ``c * chunk ..``, ``(rows, W) int32``.
 
+    ``sweep.chunks`` (:class:`ChunkCount`) counts the chunks of the sweep under way.
     ``method``: "jacobi" or "gauss-seidel" (in place, in row order).  The
     next chunk is read in a thread while the kernel gathers over this one.
     """
@@ -52,22 +72,27 @@ def rows_sweep(read, n_chunks, chunk, method, inputs: SweepInputs):
     dirs = DirectionWeights(t.offsets, t.wdir)
     terms = SweepTerms(t.scale, t.emit, t.rho, sky_table(t.background, len(t.offsets)), t.buried)
 
+    count = ChunkCount(n_chunks)
+
     def sweep(b):
         # Gauss-Seidel updates in place, but into a copy: callers keep the
         # input (Anderson mixing holds it as x next to S(x))
         b_new = b.copy() if method == "gauss-seidel" else np.empty_like(b)
+        count.reset()
         for c, rows in prefetched(read, n_chunks):
             if method == "gauss-seidel":
                 gauss_seidel_rows(rows, c * chunk, vox, dirs, terms, b_new)
             else:
                 jacobi_rows(rows, c * chunk, vox, dirs, terms, b, b_new)
+            count.counts[0] += 1
         return b_new
 
+    sweep.chunks = count
     return sweep
 
 
 def lines_sweep(reader, shards, pairs, heads, inputs: SweepInputs):
-    """``sweep(b) -> b_new``, one Jacobi sweep over the parallel store.
+    """``sweep(b) -> b_new``, one Jacobi sweep over the parallel store; ``sweep.chunks`` as :func:`rows_sweep`.
 
     Parameters
     ----------
@@ -89,20 +114,24 @@ def lines_sweep(reader, shards, pairs, heads, inputs: SweepInputs):
     wbufs = [np.empty(max(1, pps), np.float64) for _ in range(threads)]  # a row's weights
     ibufs = [np.empty(max(1, pps), np.int64) for _ in range(threads)]  # and the pair of each entry
     vox = VoxelSet(ijk, nq, t.crease)
+    count = ChunkCount(len(reader.work), threads)
 
     def sweep(b):
         acc[...] = 0.0
         own[...] = 0.0
+        count.reset()
 
         def visit(th, i, s, rows):
             _, k, n_k = reader.work[i]
             head = heads[s, k]
             gather_chunk(Chunk(rows, n_k, int(head[0]), int(head[1])), weights[s], vox, b, skies[s], t.buried,
                          Gathered(acc[th], own[th]), RowScratch(wbufs[th], ibufs[th]))
+            count.counts[th] += 1
 
         reader.run(visit)
         b_new = np.empty_like(b)
         finish_jacobi(acc, own, t.emit, t.rho, t.scale, b_new)
         return b_new
 
+    sweep.chunks = count
     return sweep

@@ -15,9 +15,10 @@ over the shards' back-hit weights.  A method object provides:
     its main array (the one the sweeps stream) and all the arrays of its store.
 ``check(vox)``
     raise if the method cannot take the scene.
-``plan(spec, vox, key, offsets, existing)``
+``plan(spec, vox, key, offsets, existing, workers)``
     a :class:`ShardPlan` for the config ``spec``, given the method's
-    existing main array ``main`` (or None).
+    existing main array ``main`` (or None) and the cluster's worker count
+    (``pipeline.shards``).
 ``create(group, plan, spec, key, vox, offsets)``
     create the method's empty arrays.
 ``summary(plan, spec, vox, offsets)``
@@ -47,6 +48,7 @@ import numpy as np
 
 from pipeline import schema
 from pipeline.config import JobConfig
+from pipeline.compiling import notice
 from pipeline.integrity import check_shard, check_whole_array, checksummed
 from pipeline.progress import Progress, say
 from pipeline.stages.keys import digest
@@ -161,7 +163,8 @@ def visibility_stage(config: JobConfig, job: JobDir, vox: Voxels, client, verbos
     offsets, solid = discrete_sphere(spec.radius)
     key = visibility_key(vox, spec.radius, method.name)
     group = job.open_store()
-    plan = method.plan(spec, vox, key, offsets, _existing(group, method))
+    workers = len(client.scheduler_info()["workers"])
+    plan = method.plan(spec, vox, key, offsets, _existing(group, method), max(workers, 1))
     if not plan.matches:
         drop_other_visibility_markers(job, key)
         remove_path(job.shard_marker_dir(key))
@@ -185,7 +188,10 @@ def visibility_stage(config: JobConfig, job: JobDir, vox: Voxels, client, verbos
     else:
         if done:
             say(f"visibility   resuming: {len(done)}/{plan.total} shards already done, {len(todo)} to trace", verbose)
-        say(f"{method.summary(plan, spec, vox, offsets)} on {len(client.scheduler_info()['workers'])} workers", verbose)
+        say(f"{method.summary(plan, spec, vox, offsets)} on {workers} workers", verbose)
+        if getattr(client, "cluster", None) is not None:
+            # a LocalCluster's workers load the kernels from this machine's cache (a remote cluster's from theirs)
+            notice("visibility", "walk-elements" if vox.elements else method.name, verbose=verbose)
         run_shards(client, job, method, key, todo, len(done), plan.total, verbose,
                    worker_wait=config.cluster.worker_wait)
         new, bad = _shard_manifests(job, key, method, {s for s, _ in todo})

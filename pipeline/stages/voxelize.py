@@ -10,7 +10,8 @@ import numpy as np
 
 from pipeline import schema
 from pipeline.config import JobConfig
-from pipeline.progress import say
+from pipeline.compiling import notice
+from pipeline.progress import Phases, say
 from pipeline.scene import load_scene
 from pipeline.stores import JobDir, write_array
 from workers.element_lines import leaf_elements
@@ -107,6 +108,20 @@ def voxelize_stage(config: JobConfig, job: JobDir, verbose=True, scene=None) -> 
     ``scene``: the config's ``pipeline.scene.Scene`` if the caller has loaded it already.
     """
     scene = load_scene(config) if scene is None else scene
+    elements = config.voxelization.elements
+    notice("voxelize", "voxelize", verbose=verbose)
+    with Phases("voxelize", 4 if elements else 5, enabled=verbose) as phases:
+        vox = _voxels(config, job, scene, phases)
+    grid = vox.grid
+    what = f"{vox.n} surface elements in {int(vox.voxels)} voxels" if elements else f"{vox.n} surface voxels"
+    say(f"voxelize     {len(scene.triangles)} triangles -> {what}, grid {grid.dims[0]}x{grid.dims[1]}x{grid.dims[2]}, "
+        f"voxel {grid.h:.4g} world units, octree {len(vox.children)} nodes", verbose)
+    return vox
+
+
+def _voxels(config, job, scene, phases):
+    """The scene's Voxels, written to the store; ``phases`` (:class:`pipeline.progress.Phases`) told each step."""
+    phases.phase("voxelizing the triangles")
     bmin, bmax = scene.bounds()
     grid = grid_for_bounds(bmin, bmax, config.voxelization.resolution)
     depth = depth_for(grid.dims)
@@ -120,12 +135,10 @@ def voxelize_stage(config: JobConfig, job: JobDir, verbose=True, scene=None) -> 
     pair_area = np.bincount(scene.triangle_object * n_mat + scene.triangle_material,
                             weights=triangle_areas(scene.triangles), minlength=n_obj * n_mat).reshape(n_obj, n_mat)
     if config.voxelization.elements:
-        vox = _elements(scene, grid, depth, tri_grid, priority, names, reflectance, exitance)
+        vox = _elements(scene, grid, depth, tri_grid, priority, names, reflectance, exitance, phases)
         vox = dataclasses.replace(vox, mesh_area=pair_area, bounds=(bmin, bmax))
+        phases.phase("writing the store")
         _write(job, vox)
-        say(f"voxelize     {len(scene.triangles)} triangles -> {vox.n} surface elements in {int(vox.voxels)} voxels, "
-            f"grid {grid.dims[0]}x{grid.dims[1]}x{grid.dims[2]}, voxel {grid.h:.4g} world units, octree "
-            f"{len(vox.children)} nodes", verbose)
         return vox
     # the samples are kept only where a voxel's object must be chosen among several
     several = n_obj > 1
@@ -135,15 +148,18 @@ def voxelize_stage(config: JobConfig, job: JobDir, verbose=True, scene=None) -> 
     obj = (voxel_objects(out[7], scene.triangle_object, scene.triangle_material, material) if several
            else np.zeros(len(ijk), np.int32))
     del out
+    phases.phase("normals at edges and corners")
     # a crease voxel (box edge or corner) averages faces more than 18 degrees apart
     crease = crease_flags(spread)
     _warn_thin_surfaces(config, thin_counts(spread, material, len(names)), names)
     normal = crease_voxel_normals(tri_grid, ijk, normal, crease, grid.dims)
+    phases.phase("emission weights")
     mesh_area = np.bincount(scene.triangle_material, weights=triangle_areas(scene.triangles), minlength=len(names))
     material, rim, rim_area = emitter_rims(tri_grid, scene.triangle_material, exitance, ijk, material, normal,
                                            grid.dims)
     weight = emission_weights(normal, covered, share, crease, material, mesh_area, grid.h, rim=rim,
                               rim_area=rim_area)
+    phases.phase("octree")
     order = morton_order(ijk)
     ijk, normal, material, weight, crease = ijk[order], normal[order], material[order], weight[order], crease[order]
     n = len(ijk)
@@ -152,21 +168,19 @@ def voxelize_stage(config: JobConfig, job: JobDir, verbose=True, scene=None) -> 
                  np.arange(n, dtype=np.int32), np.ones(n, np.int8), np.ones(n, np.int8), np.zeros(n, np.int32),
                  np.zeros(n), object=obj[order], object_names=scene.object_names, mesh_area=pair_area,
                  bounds=(bmin, bmax))
+    phases.phase("writing the store")
     _write(job, vox)
-    say(
-        f"voxelize     {len(scene.triangles)} triangles -> {vox.n} surface voxels, grid {grid.dims[0]}x{grid.dims[1]}x"
-        f"{grid.dims[2]}, voxel {grid.h:.4g} world units, octree {len(vox.children)} nodes",
-        verbose,
-    )
     return vox
 
 
-def _elements(scene, grid, depth, tri_grid, priority, names, reflectance, exitance):
+def _elements(scene, grid, depth, tri_grid, priority, names, reflectance, exitance, phases):
     """The scene's surface elements (``workers.elements``) as Voxels, in the voxels' Morton order."""
     ijk, _, _, samples = voxelize(tri_grid, scene.corner_normals, scene.triangle_material, priority,
                                   np.array(grid.dims), with_samples=True)
+    phases.phase("surface samples of the neighbours")
     order = morton_order(ijk)
     samples = with_neighbour_samples(reorder_voxels(samples, order), tri_grid, scene.corner_normals, ijk[order])
+    phases.phase("surface elements, octree and emission")
     el = build_elements(tri_grid, samples, scene.triangle_surface, scene.triangle_material, scene.surface_closed,
                         ijk[order], emitting=priority > 0)
     count = np.zeros(len(el.voxel), np.int32)
@@ -234,5 +248,5 @@ def _warn_thin_surfaces(config, counts, names):
         f"passes through such a thin surface from one side to the other (faces in contact are hidden, which is "
         f"harmless); a [voxelization] resolution whose voxel is smaller than the thickness keeps the two sides "
         f"apart (README.md, Known limitations)",
-        stacklevel=3,
+        stacklevel=4,
     )

@@ -21,6 +21,7 @@ import numpy as np
 
 from pipeline import schema
 from pipeline.chunks import ChunkSource, blosc_for, chunk_range, clear_chunks, read_rows_chunk, seal_chunks
+from pipeline.shards import WALK_SHARD_VOXELS, shard_voxels
 from pipeline.stages.sweeps import rows_sweep
 from pipeline.stages.visibility import ShardPlan, open_for_shard, shard_ranges
 from pipeline.stores import create_back_weight, create_visibility
@@ -51,7 +52,7 @@ class WalkMethod:
     def check(self, vox):
         pass
 
-    def plan(self, spec, vox, key, offsets, existing):
+    def plan(self, spec, vox, key, offsets, existing, workers=1):
         counts = front_counts(vox.nq, offsets)
         width = int(counts.max()) if vox.n else 0
         matches = (
@@ -60,17 +61,22 @@ class WalkMethod:
             and existing.shape == (vox.n, width)
             and existing.chunks[0] == min(spec.chunk_voxels, max(vox.n, 1))
         )
-        tasks = [(s, (a, b, width)) for s, a, b in shard_ranges(vox.n, spec.shard_voxels)]
-        return ShardPlan(tasks, matches, {"width": width, "lines": int(counts.sum())})
+        # a store keeps its shards (its markers name them); one that does not
+        # record them was made with the config's, or the former default's
+        stored = existing.attrs.get("shard_voxels", spec.shard_voxels or WALK_SHARD_VOXELS) if matches else None
+        size = shard_voxels(spec, vox.n, workers, stored)
+        tasks = [(s, (a, b, width)) for s, a, b in shard_ranges(vox.n, size)]
+        return ShardPlan(tasks, matches, {"width": width, "lines": int(counts.sum()), "shard_voxels": size})
 
     def create(self, group, plan, spec, key, vox, offsets):
         create_visibility(group, vox.n, plan.extra["width"], spec.chunk_voxels, key,
-                          {"radius": spec.radius, "directions": int(len(offsets)), "version": f"{self.name}-{self.version}"})
+                          {"radius": spec.radius, "directions": int(len(offsets)), "version": f"{self.name}-{self.version}",
+                           "shard_voxels": plan.extra["shard_voxels"]})
         create_back_weight(group, 1, vox.n, spec.chunk_voxels, key)
 
     def summary(self, plan, spec, vox, offsets):
         return (f"visibility   N={vox.n} elements, |Sigma_R|={len(offsets)} (R={spec.radius}), {plan.extra['lines']} lines, "
-                f"{plan.total} shards of {spec.shard_voxels}")
+                f"{plan.total} shards of {plan.extra['shard_voxels']}")
 
     def prepare(self, inputs, group):
         return inputs
