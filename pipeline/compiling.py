@@ -25,24 +25,32 @@ from pipeline.progress import say
 # named by its stage, or by the stage and the method that calls it.
 KERNELS = {
     "voxelize": ("the voxelization kernels", (
-        ("workers.voxelize", "_sample_all", 11.0), ("workers.voxelize", "_reduce", 4.0),
-        ("workers.coverage", "crease_normals", 8.0), ("workers.coverage", "outline_coverage", 3.0),
-        ("workers.octree", "morton_codes", 0.5), ("workers.octree", "_build", 7.0))),
+        ("workers.voxelize", "_sample_all", 12.5), ("workers.voxelize", "_reduce", 4.0),
+        ("workers.coverage", "crease_normals", 8.5), ("workers.coverage", "outline_coverage", 3.0),
+        ("workers.octree", "morton_codes", 0.5), ("workers.octree", "_build", 7.5))),
+    "voxelize-elements": ("the voxelization kernels", (
+        ("workers.elements", "voxel_table", 2.5), ("workers.coverage", "clipped_moments", 3.0),
+        ("workers.elements", "_neighbour_pairs", 6.0), ("workers.elements", "_group", 2.0),
+        ("workers.elements", "_anchors", 1.0), ("workers.elements", "_split", 5.5),
+        ("workers.elements", "_clear_planes", 0.5), ("workers.elements", "_proxies", 1.5),
+        ("workers.elements", "_contacts", 2.0))),
+    # the workers' kernels, and the buried test's weights in the driver after the shards
     "parallel": ("the line kernels", (
-        ("workers.parallel_lines", "neighbour_lists", 17.0), ("workers.parallel_lines", "trace_pairs", 30.0),
-        ("workers.parallel_lines", "voxel_major", 14.0))),
+        ("workers.parallel_lines", "neighbour_lists", 15.0), ("workers.parallel_lines", "trace_pairs", 28.0),
+        ("workers.parallel_lines", "voxel_major", 14.0), ("workers.propagate", "_weight_scales", 5.0))),
     "walk": ("the line walk kernels", (
-        ("workers.visibility", "trace_rows", 30.0), ("workers.buried", "back_weight_rows", 3.0))),
+        ("workers.visibility", "trace_rows", 11.5), ("workers.buried", "back_weight_rows", 3.0),
+        ("workers.propagate", "_weight_scales", 5.0))),
     "walk-elements": ("the line walk kernels", (
-        ("workers.element_lines", "trace_element_rows", 30.0), ("workers.buried", "back_weight_rows", 3.0))),
-    "propagate": ("the sweep kernels", (
-        ("workers.propagate", "_weight_scales", 6.0), ("workers.sphere", "_voronoi_cells", 7.0))),
+        ("workers.element_lines", "trace_element_rows", 10.0), ("workers.buried", "back_weight_rows", 3.0),
+        ("workers.propagate", "_weight_scales", 5.0))),
+    "propagate": ("the sweep kernels", (("workers.sphere", "_voronoi_cells", 5.5),)),
     "propagate-parallel": ("the sweep kernels", (
-        ("workers.propagate", "gather_chunk", 2.5), ("workers.propagate", "finish_jacobi", 3.5))),
+        ("workers.propagate", "gather_chunk", 2.0), ("workers.propagate", "finish_jacobi", 3.5))),
     "propagate-walk": ("the sweep kernels", (
-        ("workers.propagate", "jacobi_rows", 5.0), ("workers.propagate", "gauss_seidel_rows", 5.0))),
-    "render": ("the render kernels", (("workers.render", "_render_kernel", 10.0),)),
-    "sensors": ("the sensor kernels", (("workers.render", "_probe_kernel", 10.0),)),
+        ("workers.propagate", "gauss_seidel_rows", 3.0), ("workers.propagate", "jacobi_rows", 9.5))),
+    "render": ("the render kernels", (("workers.render", "_render_kernel", 9.0),)),
+    "sensors": ("the sensor kernels", (("workers.render", "_probe_kernel", 15.0),)),
 }
 
 

@@ -109,7 +109,7 @@ def voxelize_stage(config: JobConfig, job: JobDir, verbose=True, scene=None) -> 
     """
     scene = load_scene(config) if scene is None else scene
     elements = config.voxelization.elements
-    notice("voxelize", "voxelize", verbose=verbose)
+    notice("voxelize", "voxelize", *(("voxelize-elements",) if elements else ()), verbose=verbose)
     with Phases("voxelize", 4 if elements else 5, enabled=verbose) as phases:
         vox = _voxels(config, job, scene, phases)
     grid = vox.grid
