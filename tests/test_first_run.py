@@ -173,6 +173,32 @@ def test_the_stages_entry_kernels_exist():
             assert compiling.cached(dispatcher) in (True, False), (module, name)
 
 
+@pytest.mark.slow  # on a cold cache it compiles the line kernels (a minute of CPU); warm, a second
+@pytest.mark.parametrize("method", ["parallel", "walk"])
+def test_the_warm_up_traces_a_shard_of_a_box_as_a_worker_does(method, tmp_path):
+    from pipeline import warmup
+
+    vox = warmup.box_voxels()
+    assert vox.n == 56 and (vox.nq != 0).any(axis=1).all() and vox.crease.sum() == 32
+    warmup.compile_kernels(method)  # the real task's code: raises if a stage's interface moved under it
+    assert compiling.to_compile(method)[1] == 0  # and its kernels are in the cache
+
+
+def test_a_warm_cache_starts_no_warm_up_and_remote_workers_stop_one(tmp_path, monkeypatch):
+    import subprocess
+
+    from pipeline import warmup
+    from pipeline.stores import JobDir
+
+    job = JobDir(tmp_path)
+    monkeypatch.setattr(compiling, "to_compile", lambda *groups: ("the line kernels", 0.0))
+    assert warmup.start(job, "parallel") is None
+    sleeper = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(60)"])
+    monkeypatch.setitem(warmup._RUNNING, str(job.root), sleeper)
+    warmup.wait(job, verbose=False, local=False)  # of no use to another machine's workers
+    assert sleeper.wait(timeout=30) != 0 and str(job.root) not in warmup._RUNNING
+
+
 # ----------------------------------------------------------------------------
 # progress lines
 

@@ -38,6 +38,7 @@ over the shards' back-hit weights.  A method object provides:
 
 from __future__ import annotations
 
+import contextlib
 import math
 import os
 import time
@@ -46,7 +47,7 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
-from pipeline import schema
+from pipeline import schema, warmup
 from pipeline.config import JobConfig
 from pipeline.compiling import notice
 from pipeline.integrity import check_shard, check_whole_array, checksummed
@@ -189,8 +190,10 @@ def visibility_stage(config: JobConfig, job: JobDir, vox: Voxels, client, verbos
         if done:
             say(f"visibility   resuming: {len(done)}/{plan.total} shards already done, {len(todo)} to trace", verbose)
         say(f"{method.summary(plan, spec, vox, offsets)} on {workers} workers", verbose)
-        if getattr(client, "cluster", None) is not None:
-            # a LocalCluster's workers load the kernels from this machine's cache (a remote cluster's from theirs)
+        # workers on this machine load the kernels from its cache (a remote cluster's from theirs)
+        local = getattr(client, "cluster", None) is not None or _workers_here(client)
+        warmup.wait(job, verbose, local=local)
+        if local:
             notice("visibility", "walk-elements" if vox.elements else method.name, verbose=verbose)
         run_shards(client, job, method, key, todo, len(done), plan.total, verbose,
                    worker_wait=config.cluster.worker_wait)
@@ -205,6 +208,20 @@ def visibility_stage(config: JobConfig, job: JobDir, vox: Voxels, client, verbos
               if vox.elements else None)
     return Visibility(key, method.name, offsets, solid, not todo, plan.total, len(todo),
                       _buried(job, vox, offsets, solid, back), layout, chunks, unseen)
+
+
+def _workers_here(client):
+    """Whether every worker of the cluster runs on this machine (a loopback address, or this host's)."""
+    import socket
+
+    try:
+        hosts = {w.get("host") for w in client.scheduler_info()["workers"].values()}
+        here = {"127.0.0.1", "localhost", "::1", socket.gethostname()}
+        with contextlib.suppress(OSError):
+            here.add(socket.gethostbyname(socket.gethostname()))
+        return bool(hosts) and hosts <= here
+    except Exception:  # noqa: BLE001 - a cluster that cannot say: not this machine's
+        return False
 
 
 def unseen_elements(job, vox, cameras, rows):

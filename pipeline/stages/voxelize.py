@@ -8,7 +8,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from pipeline import schema
+from pipeline import schema, warmup
 from pipeline.config import JobConfig
 from pipeline.compiling import notice
 from pipeline.progress import Phases, say
@@ -110,6 +110,9 @@ def voxelize_stage(config: JobConfig, job: JobDir, verbose=True, scene=None) -> 
     scene = load_scene(config) if scene is None else scene
     elements = config.voxelization.elements
     notice("voxelize", "voxelize", *(("voxelize-elements",) if elements else ()), verbose=verbose)
+    if not (config.cluster.scheduler or elements):
+        # the visibility's kernels compile on the core this stage leaves idle (a first run only)
+        warmup.start(job, config.visibility.method, verbose)
     with Phases("voxelize", 4 if elements else 5, enabled=verbose) as phases:
         vox = _voxels(config, job, scene, phases)
     grid = vox.grid
