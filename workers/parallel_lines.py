@@ -47,8 +47,11 @@ straight after decoding while it is in cache.  Ids, not deltas between
 consecutive hits: lz4 finds the repeats in ids better than in deltas.
 """
 
+import warnings
+
 import numpy as np
 from numba import prange
+from numba.core.errors import NumbaPerformanceWarning
 
 from workers.buried import back_weight, is_back
 from workers.bundles import AxisLayouts, LineFrame, Neighbours
@@ -577,7 +580,16 @@ def trace_pairs(neighbours, dims, vox, directions, p0, p1, layouts, threads):
     return entries, counts
 
 
-@kernel
+# parallel=True on a kernel with no parallel loop: numba then runs its array
+# analysis, which proves the walk's indices in range and drops their
+# wrap-around fix-ups; compiled without it this serial kernel traced about
+# twice as slowly (python -m bench.trace). numba warns that it found nothing
+# to parallelize, which is the point here.
+warnings.filterwarnings("ignore", message=r"(?s).*no transformation for parallel execution.*parallel_lines\.py",
+                        category=NumbaPerformanceWarning)
+
+
+@kernel(parallel=True)
 def _trace_worker(t, threads, neighbours, dims, vox, directions, p0, layouts, entries, counts):
     # pairs t, t + threads, ... of trace_pairs, with this worker's own scratch
     ijk, nq, crease = vox
