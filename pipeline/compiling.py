@@ -36,7 +36,7 @@ KERNELS = {
         ("workers.elements", "_contacts", 2.0))),
     # the workers' kernels, and the buried test's weights in the driver after the shards
     "parallel": ("the line kernels", (
-        ("workers.parallel_lines", "neighbour_lists", 15.0), ("workers.parallel_lines", "trace_pairs", 28.0),
+        ("workers.parallel_lines", "neighbour_lists", 15.0), ("workers.parallel_lines", "trace_pairs", 40.0),
         ("workers.parallel_lines", "voxel_major", 14.0), ("workers.propagate", "_weight_scales", 5.0))),
     "walk": ("the line walk kernels", (
         ("workers.visibility", "trace_rows", 11.5), ("workers.buried", "back_weight_rows", 3.0),
