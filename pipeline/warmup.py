@@ -13,6 +13,7 @@ Nothing of the job is read or written: the box's store is a temporary
 directory.  Only for a job without a scheduler in its config and without
 surface elements, whose kernels are not cached (a warm cache starts
 nothing); workers on another machine do not wait for it, it is stopped.
+``RADIOSITY_WARMUP=0`` in the environment turns it off.
 """
 
 from __future__ import annotations
@@ -37,7 +38,8 @@ def start(job, method: str, verbose=True):
     """Start compiling ``method``'s worker kernels in a subprocess if they are not cached; returns it or None."""
     from pipeline.compiling import to_compile
 
-    if to_compile(method)[1] == 0:
+    # RADIOSITY_WARMUP=0 turns it off: the test suite deals its compiles to its own processes
+    if os.environ.get("RADIOSITY_WARMUP", "1") == "0" or to_compile(method)[1] == 0:
         return None
     root = str(Path(__file__).resolve().parents[1])
     env = {**os.environ, "PYTHONPATH": os.pathsep.join([root] + [p for p in [os.environ.get("PYTHONPATH")] if p])}

@@ -24,6 +24,11 @@ from pathlib import Path
 
 import pytest
 
+# The suite deals the kernels' compiles to its own processes (COMPILE_GROUPS); a
+# first run's warm-up (pipeline.warmup) in every one of them would compile the line
+# kernels again beside them, on the same two cores.
+os.environ.setdefault("RADIOSITY_WARMUP", "0")
+
 import pipeline.job
 from pipeline import cluster as cluster_module
 
