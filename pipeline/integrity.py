@@ -249,11 +249,10 @@ def _verify_scenarios(job, report):
     # each scenario's results (pipeline.scenarios), which its next run rewrites, and its checkpoint
     import zarr
 
-    from pipeline.stores import SCENARIO_TOML, SCENARIOS_DIR, ScenarioDir, check_checkpoint
+    from pipeline.stores import SCENARIOS_DIR, check_checkpoint
 
-    for folder in sorted(p.parent for p in (job.root / SCENARIOS_DIR).glob(f"*/{SCENARIO_TOML}")):
-        scenario = ScenarioDir(job, folder.name)
-        where = f"{SCENARIOS_DIR}/{folder.name}"
+    for scenario in job.scenarios():
+        where = f"{SCENARIOS_DIR}/{scenario.name}"
         if not scenario.results_path.is_dir():
             continue
         try:

@@ -30,8 +30,7 @@ from pipeline.scenarios import write_materials
 from pipeline.scenarios import write_summary as write_scenarios_summary
 from pipeline.stages.sensors import sensors_stage
 from pipeline.integrity import ChunkDamage
-from pipeline.stores import (SCENARIO_TOML, SCENARIOS_DIR, JobDir, ScenarioDir, atomic_write_bytes, atomic_write_json,
-                             drop_shard_marker)
+from pipeline.stores import JobDir, atomic_write_bytes, atomic_write_json, drop_shard_marker
 
 # how many times a run retraces shards found damaged while the propagation reads them
 RETRACE_ATTEMPTS = 3
@@ -167,7 +166,7 @@ def run(config: JobConfig | str | Path, out, *, scheduler: str | None = None, wo
 
         rad = solve(config, job, vox)
         result.iterations = rad.iterations
-        result.converged = bool(rad.history and rad.history[-1]["bound"] < config.propagation.tolerance)
+        result.converged = _converged(rad, config)
 
         t0 = time.perf_counter()
         job.set_status(stage="outputs")
@@ -239,12 +238,17 @@ def _scenario(config, job, vox, vis, spec, solve, verbose) -> ScenarioResult:
     folder.set_status(stage="render")
     images = render_stage(cfg, folder, v, rad.b, verbose, h=rad.h)
     seconds = time.perf_counter() - t0
-    converged = bool(rad.history and rad.history[-1]["bound"] < config.propagation.tolerance)
+    converged = _converged(rad, config)
     atomic_write_json(folder.root / "timings.json", {"seconds": {"scenario": seconds}, "voxels": vox.n})
     write_report(folder, cfg, {"scenario": seconds}, {"scenario": spec.name, "elements": vox.n, "sweeps":
                                                       rad.iterations, "converged": converged})
     folder.set_status(stage="done", finished=True)
     return ScenarioResult(folder.root, images, rad.iterations, converged, energy, sensors, seconds)
+
+
+def _converged(rad, config) -> bool:
+    # whether the last sweep's error bound fell below the tolerance
+    return bool(rad.history and rad.history[-1]["bound"] < config.propagation.tolerance)
 
 
 def _check_size(config, job, scheduler, workers):
@@ -326,8 +330,7 @@ def status(job_dir) -> dict:
     timings = job.root / "timings.json"
     if timings.is_file():
         info["timings"] = json.loads(timings.read_text())
-    # the scenarios solved in this job directory, those of earlier configs included
-    folders = sorted(p.parent for p in (job.root / SCENARIOS_DIR).glob(f"*/{SCENARIO_TOML}"))
-    if folders:
-        info["scenarios"] = {f.name: ScenarioDir(job, f.name).status() for f in folders}
+    scenarios = job.scenarios()
+    if scenarios:
+        info["scenarios"] = {f.name: f.status() for f in scenarios}
     return info

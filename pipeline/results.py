@@ -21,7 +21,7 @@ from pipeline.config import SensorSpec, load_config
 from pipeline.errors import UserError
 from pipeline.integrity import check_whole_array
 from pipeline.scene import scene_sky
-from pipeline.stores import ScenarioDir, job_dir_at
+from pipeline.stores import job_dir_at
 from workers.elements import ANCHOR_SCALE
 from workers.grid import Grid
 
@@ -105,10 +105,9 @@ def open_results(job_dir) -> Results:
         raise UserError(f"{job.root}: not a job directory (no config.toml and store.zarr)")
     if not job.status().get("finished"):
         raise UserError(f"{job.root}: the job has not finished (radiosity status {job.root}); run or resume it first")
+    # a scenario's scenario.toml holds its sky already (pipeline.scenarios.scenario_config); its
+    # materials are in its own store
     config = load_config(job.config_path)
-    if isinstance(job, ScenarioDir):
-        # the scenario's sky; its materials are in its own store
-        config = config.replace(scene=config.scenarios[0].scene or config.scene) if config.scenarios else config
     group = job.open_store(mode="r")
     results = job.open_results(mode="r") if job.results_path.is_dir() else None
 

@@ -109,6 +109,12 @@ class JobDir:
     def shard_marker_dir(self, key):
         return self.state / "visibility" / key
 
+    def scenarios(self) -> list:
+        """The :class:`ScenarioDir` of every scenario solved in this job directory, those of earlier configs
+        included, by name."""
+        found = sorted(p.parent.name for p in (self.root / SCENARIOS_DIR).glob(f"*/{SCENARIO_TOML}"))
+        return [ScenarioDir(self, name) for name in found]
+
     @property
     def results_path(self):
         """The zarr group the propagation's results (``radiosity/*``) go to: the job's store."""

@@ -79,22 +79,13 @@ def _stop(proc):
 def box_voxels():
     """A ``pipeline.stages.voxelize.Voxels`` of the inside faces of a 4 x 4 x 4 box in a 6^3 grid: 56 voxels."""
     from pipeline.stages.voxelize import Voxels
-    from workers.grid import Grid
+    from workers.grid import Grid, box_shell
     from workers.lines import quantize_normals
-    from workers.octree import build_octree, morton_order
+    from workers.octree import build_octree
 
     size = 4
-    g = np.arange(1, size + 1)
-    i, j, k = np.meshgrid(g, g, g, indexing="ij")
-    shell = (i == 1) | (i == size) | (j == 1) | (j == size) | (k == 1) | (k == size)
-    ijk = np.stack([i[shell], j[shell], k[shell]], 1).astype(np.int32)
-    normal = np.zeros(ijk.shape)
-    for a in range(3):
-        normal[:, a] = (ijk[:, a] == 1) * 1.0 - (ijk[:, a] == size) * 1.0
-    crease = ((normal != 0).sum(axis=1) > 1).astype(np.int8)
-    normal /= np.linalg.norm(normal, axis=1, keepdims=True)
-    order = morton_order(ijk)
-    ijk, normal, crease = ijk[order], normal[order].astype(np.float32), crease[order]
+    ijk, normal, crease = box_shell(size)
+    normal = normal.astype(np.float32)
     n, depth = len(ijk), 3
     one = np.ones((1, 3))
     return Voxels(ijk, normal, quantize_normals(normal), crease, np.zeros(n, np.int32), build_octree(ijk, depth), depth,
@@ -105,7 +96,7 @@ def box_voxels():
 
 
 def compile_kernels(method_name: str):
-    """Trace one shard of :func:`box_voxels` with ``method_name``, as a worker's task does, in a scratch store."""
+    """Trace one shard of :func:`box_voxels` with ``method_name``, as a worker's task does, in a temporary store."""
     from pipeline import schema
     from pipeline.config import VisibilitySpec
     from pipeline.stages.visibility import method_for, shard_task, visibility_key
@@ -115,8 +106,8 @@ def compile_kernels(method_name: str):
     from workers.sphere import discrete_sphere
 
     method = method_for(method_name)
-    with tempfile.TemporaryDirectory(prefix="radiosity-warmup-") as scratch:
-        job = JobDir(scratch)
+    with tempfile.TemporaryDirectory(prefix="radiosity-warmup-") as folder:
+        job = JobDir(folder)
         vox = box_voxels()
         _write(job, vox)
         spec = VisibilitySpec(radius=2.0, method=method_name)

@@ -57,20 +57,27 @@ def rectangle_irradiance(point, lo, hi, height, exitance):
     return exitance * f
 
 
-def light_over_floor(directory, *, resolution=16, radius=16, method="walk", elements=False, rays=16384):
-    """The JobConfig of a square light over a floor, with :data:`UP_SENSORS` as a points file and a work-plane grid.
-
-    Returns ``(config, exact irradiance (P,) at UP_SENSORS)``.
-    """
+def _light_and_floor(directory):
+    """The light's and the floor's quads written into ``directory``; ``(its path, their [[objects]] tables)``."""
     d = Path(directory).resolve()
     d.mkdir(parents=True, exist_ok=True)
     s = LIGHT_HALF
     light = quad(d / "light.obj", [[-s, LIGHT_HEIGHT, -s], [s, LIGHT_HEIGHT, -s], [s, LIGHT_HEIGHT, s],
                                    [-s, LIGHT_HEIGHT, s]])
     floor = quad(d / "floor.obj", [[-4, 0, -4], [-4, 0, 4], [4, 0, 4], [4, 0, -4]])
+    return d, [{"mesh": str(light), "material": "light"}, {"mesh": str(floor), "material": "floor"}]
+
+
+def light_over_floor(directory, *, resolution=16, radius=16, method="walk", elements=False, rays=16384):
+    """The JobConfig of a square light over a floor, with :data:`UP_SENSORS` as a points file and a work-plane grid.
+
+    Returns ``(config, exact irradiance (P,) at UP_SENSORS)``.
+    """
+    d, objects = _light_and_floor(directory)
+    s = LIGHT_HALF
     (d / "up.pts").write_text("".join(f"{p[0]} {p[1]} {p[2]} 0 1 0\n" for p in UP_SENSORS))
     raw = {
-        "objects": [{"mesh": str(light), "material": "light"}, {"mesh": str(floor), "material": "floor"}],
+        "objects": objects,
         "materials": {"light": {"reflectance": [0.0] * 3, "exitance": [LIGHT_EXITANCE] * 3},
                       "floor": {"reflectance": [0.5] * 3}},
         "voxelization": {"resolution": resolution, "elements": elements},
@@ -86,14 +93,9 @@ def light_over_floor(directory, *, resolution=16, radius=16, method="walk", elem
 
 def panel_over_black_floor(directory, *, resolution=64, radius=16, method="walk", direct="sampled", samples=256):
     """The JobConfig of the square light over a black 8 x 8 floor (reflectance 0): the floor's H is its direct light."""
-    d = Path(directory).resolve()
-    d.mkdir(parents=True, exist_ok=True)
-    s = LIGHT_HALF
-    light = quad(d / "light.obj", [[-s, LIGHT_HEIGHT, -s], [s, LIGHT_HEIGHT, -s], [s, LIGHT_HEIGHT, s],
-                                   [-s, LIGHT_HEIGHT, s]])
-    floor = quad(d / "floor.obj", [[-4, 0, -4], [-4, 0, 4], [4, 0, 4], [4, 0, -4]])
+    d, objects = _light_and_floor(directory)
     raw = {
-        "objects": [{"mesh": str(light), "material": "light"}, {"mesh": str(floor), "material": "floor"}],
+        "objects": objects,
         "materials": {"light": {"reflectance": [0.0] * 3, "exitance": [LIGHT_EXITANCE] * 3},
                       "floor": {"reflectance": [0.0] * 3}},
         "voxelization": {"resolution": resolution},

@@ -51,8 +51,8 @@ import pipeline
 from pipeline import schema
 from pipeline.config import parse_config
 from pipeline.stores import visibility_rows
+from workers.grid import box_shell as grid_box_shell
 from workers.lines import quantize_normals
-from workers.octree import morton_order
 
 RHO_RECEIVER = 0.5
 E_EMITTER = 1.0
@@ -188,18 +188,10 @@ def direction_quadrature_coaxial_discs(radius, disc_radius=0.5, distance=0.5, we
 
 
 def box_shell(size):
-    """Voxels of the inside faces of a cube [1, size]^3, inward normals (averaged at edges), crease flags."""
-    g = np.arange(1, size + 1)
-    i, j, k = np.meshgrid(g, g, g, indexing="ij")
-    shell = (i == 1) | (i == size) | (j == 1) | (j == size) | (k == 1) | (k == size)
-    ijk = np.stack([i[shell], j[shell], k[shell]], 1).astype(np.int32)
-    normal = np.zeros(ijk.shape)
-    for a in range(3):
-        normal[:, a] = (ijk[:, a] == 1) * 1.0 - (ijk[:, a] == size) * 1.0
-    crease = ((normal != 0).sum(axis=1) > 1).astype(np.int8)  # edges and corners
-    normal /= np.linalg.norm(normal, axis=1, keepdims=True)
-    order = morton_order(ijk)
-    return ijk[order], quantize_normals(normal[order]), crease[order]
+    """Voxels of the inside faces of a cube [1, size]^3, inward normals (averaged at edges), crease flags:
+    ``workers.grid.box_shell`` with the normals quantized."""
+    ijk, normal, crease = grid_box_shell(size)
+    return ijk, quantize_normals(normal), crease
 
 
 CORNELL_PARTS = Path(__file__).resolve().parents[1] / "configs" / "cornell_box" / "parts"

@@ -50,3 +50,24 @@ def grid_for_bounds(bmin, bmax, resolution):
     origin = bmin - (PAD + 0.5) * h
     dims = np.floor((bmax - origin) / h).astype(np.int64) + 1 + PAD
     return Grid(tuple(float(c) for c in origin), float(h), tuple(int(d) for d in dims))
+
+
+def box_shell(size):
+    """The voxels of the inside faces of a cube ``[1, size]^3``, in Morton order.
+
+    Returns ``(ijk (V, 3) int32, normal (V, 3) float64, crease (V,) int8)``:
+    unit inward normals (averaged at edges and corners), 1 at an edge or corner.
+    """
+    from workers.octree import morton_order
+
+    g = np.arange(1, size + 1)
+    i, j, k = np.meshgrid(g, g, g, indexing="ij")
+    shell = (i == 1) | (i == size) | (j == 1) | (j == size) | (k == 1) | (k == size)
+    ijk = np.stack([i[shell], j[shell], k[shell]], 1).astype(np.int32)
+    normal = np.zeros(ijk.shape)
+    for a in range(3):
+        normal[:, a] = (ijk[:, a] == 1) * 1.0 - (ijk[:, a] == size) * 1.0
+    crease = ((normal != 0).sum(axis=1) > 1).astype(np.int8)  # edges and corners
+    normal /= np.linalg.norm(normal, axis=1, keepdims=True)
+    order = morton_order(ijk)
+    return ijk[order], normal[order], crease[order]

@@ -90,7 +90,8 @@ def propagation_key(vox: Voxels, vis: Visibility, config: JobConfig, shot: np.nd
         "propagation", PROPAGATION_VERSION, vis.key, vox.material, vox.reflectance, vox.exitance, vox.emission_weight,
         config.scene.background, config.scene.sky, config.scene.zenith, config.scene.horizontal, config.scene.ground,
         config.scene.up, p.method, p.normalize_weights, p.extrapolate, p.anderson, p.direction_weights,
-        p.direct, p.direct_samples, DIRECT_RULE if p.direct == "sampled" else 0,
+        # the samples and the sampling rule key only a sampled direct light
+        p.direct, *((p.direct_samples, DIRECT_RULE) if p.direct == "sampled" else ()),
         # an array part of its own: digest hashes arrays by their bytes
         shot_ids, np.flatnonzero(vis.unseen) if vis.unseen is not None else np.zeros(0, np.int64),
     )
